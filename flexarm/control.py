@@ -39,6 +39,7 @@ own ``sample_index`` for the grid arithmetic, so both give the same numbers (tes
 
 from __future__ import annotations
 
+import functools
 import math
 import numbers
 from dataclasses import dataclass
@@ -50,7 +51,7 @@ import numpy as np
 from .model import Model, _kernel_data, _terms, build_model, dynamics_terms, partition
 from .params import ArmParameters
 from .robust import UncertaintyBounds, gain_lower_bound, robust_gains
-from .trajectory import Trajectory
+from .trajectory import GRID_TOLERANCE, Trajectory
 
 __all__ = ["ControllerSettings", "TrajectorySample", "TrajectoryInterpolator", "control_law",
            "control_terms", "robust_bounds_along_trajectory"]
@@ -173,7 +174,8 @@ class TrajectoryInterpolator:
     """Linear interpolation of a :class:`Trajectory` on its uniform grid (exact at the grid points).
 
     Outside [t_start, t_end] the first / last sample is held. Same values as ``Trajectory.interpolate``,
-    packed for speed in the control loop.
+    packed for speed in the control loop: one compiled row blend (:func:`_grid_row`, the arithmetic of
+    ``Trajectory.sample_index``) instead of one per field.
     """
 
     def __init__(self, trajectory: Trajectory):
@@ -184,20 +186,52 @@ class TrajectoryInterpolator:
         if not (step > 0 and np.max(np.abs(times - times[0] - step * np.arange(times.size))) <= 1e-9 * step):
             raise ValueError("trajectory times must be a uniform, increasing grid")
         self.trajectory = trajectory
-        self.index = trajectory.sample_index  # (k, w) by index arithmetic, held outside the grid
+        self.t_start = float(trajectory.t_start)
+        self.step = float(trajectory.step)
         arrays = [np.asarray(getattr(trajectory, name), float).reshape(len(trajectory.times), -1)
                   for name in _FIELDS]
         widths = [a.shape[1] for a in arrays]
         edges = np.concatenate([[0], np.cumsum(widths)])
         self._slices = [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
-        self._packed = np.ascontiguousarray(np.concatenate(arrays, axis=1))
+        self.packed = np.ascontiguousarray(np.concatenate(arrays, axis=1))
         self.n_joints = widths[0]
         self.n_elastic = widths[3]
 
+    def row(self, t: float) -> np.ndarray:
+        """Every field at time t, packed in :class:`TrajectorySample` order (one 1-D array)."""
+        if not math.isfinite(t):
+            raise ValueError(f"t = {t!r} must be a finite time (s)")
+        out = np.empty(self.packed.shape[1])
+        _grid_row(self.packed, self.t_start, self.step, float(t), out)
+        return out
+
     def __call__(self, t: float) -> TrajectorySample:
-        k, w = self.index(t)
-        row = self._packed[k] if w == 0.0 else (1.0 - w) * self._packed[k] + w * self._packed[k + 1]
+        row = self.row(t)
         return TrajectorySample(*(row[part] for part in self._slices))
+
+
+@numba.njit(cache=True)
+def _grid_row(packed, t_start, step, t, out):
+    """out = the packed samples at t: ``Trajectory.sample_index`` (snap within GRID_TOLERANCE of a sample,
+    held outside the grid) and the same (1 - w) a + w b blend as ``Trajectory.interpolate``."""
+    last = packed.shape[0] - 1
+    s = (t - t_start) / step
+    nearest = np.rint(s)  # half to even, like round()
+    w = 0.0
+    if abs(s - nearest) <= GRID_TOLERANCE:
+        k = min(max(int(nearest), 0), last)
+    elif s <= 0.0:
+        k = 0
+    elif s >= last:
+        k = last
+    else:
+        k = int(np.floor(s))
+        w = s - k
+    if w == 0.0:
+        out[:] = packed[k]
+    else:
+        for j in range(out.shape[0]):
+            out[j] = (1.0 - w) * packed[k, j] + w * packed[k + 1, j]
 
 
 def _interpolator(trajectory) -> TrajectoryInterpolator:
@@ -241,9 +275,56 @@ class ControlTerms(NamedTuple):
     e_r_dot: np.ndarray
 
 
+@numba.njit(cache=True)
+def _eq8_sampled(packed, t_start, step, t, lead, q_r, qd_r, kp, kv, feedforward, feedback, predict_state,
+                 reference_state, lengths, mass, first_moment, j0, sbar, sxb, mff, gravity, motor):
+    """Eq. 8 at time t from the packed trajectory (TrajectorySample order): the error at t, the file's terms
+    and the configuration estimate at t + lead (see control_terms), in one compiled call."""
+    n = q_r.shape[0]
+    m = (packed.shape[1] - 4 * n - 2) // 3
+    now = np.empty(packed.shape[1])
+    _grid_row(packed, t_start, step, t, now)
+    ahead = now
+    if lead != 0.0:
+        ahead = np.empty(packed.shape[1])
+        _grid_row(packed, t_start, step, t + lead, ahead)
+    e = now[:n] - q_r
+    ed = now[n:2 * n] - qd_r
+    q = np.empty(n + m)
+    qd = np.empty(n + m)
+    if reference_state:
+        q[:n] = ahead[:n]
+        qd[:n] = ahead[n:2 * n]
+    elif lead == 0.0 or not predict_state:
+        q[:n] = q_r
+        qd[:n] = qd_r
+    else:
+        q[:n] = ahead[:n] - e
+        qd[:n] = ahead[n:2 * n] - ed
+    q[n:] = ahead[3 * n:3 * n + m]
+    qd[n:] = ahead[3 * n + m:3 * n + 2 * m]
+    ff, fb = _eq8(q, qd, ahead[2 * n:3 * n], ahead[3 * n + 2 * m:3 * n + 3 * m], kp * e + kv * ed, feedforward,
+                  feedback, lengths, mass, first_moment, j0, sbar, sxb, mff, gravity, motor)
+    return ff + fb, ff, fb, e, ed
+
+
+@functools.lru_cache(maxsize=64)
+def _gain_vectors(kp, kv, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """ControllerSettings.gains(n) for hashable (Kp, Kv), cached read-only: the loop asks every step."""
+    out = ControllerSettings(Kp=kp, Kv=kv).gains(n)
+    for value in out:
+        value.flags.writeable = False
+    return out
+
+
 def control_terms(nominal_model: Model, trajectory, settings: ControllerSettings, t: float, q_r, qd_r,
                   lead: float | None = None) -> ControlTerms:
-    """Eq. 8 split into its feedforward and feedback parts; see :func:`control_law`."""
+    """Eq. 8 split into its feedforward and feedback parts; see :func:`control_law`.
+
+    Configuration estimate: measured joints, elastic coordinates from the stable inversion. With a lead the
+    measured joint state is carried forward to t + lead along the reference, the error held:
+    q_r(t + lead) ~ q_rd(t + lead) - e_r(t) (exact at zero error, so the law is then tau_ff(t + lead)).
+    """
     ref = _interpolator(trajectory)
     n, m = nominal_model.n_links, nominal_model.n_elastic
     if ref.n_joints != n or ref.n_elastic != m:
@@ -254,25 +335,12 @@ def control_terms(nominal_model: Model, trajectory, settings: ControllerSettings
     if q_r.shape != (n,) or qd_r.shape != (n,):
         raise ValueError(f"q_r and qd_r must have shape ({n},), got {q_r.shape} and {qd_r.shape}")
     lead = settings.lead() if lead is None else float(lead)
-    now = ref(t)
-    ahead = now if lead == 0.0 else ref(t + lead)
-    e = now.q_rd - q_r
-    ed = now.q_rd_dot - qd_r
-    # Configuration estimate: measured joints, elastic coordinates from the stable inversion. With a lead the
-    # measured joint state is carried forward to t + lead along the reference, the error held:
-    # q_r(t + lead) ~ q_rd(t + lead) - e_r(t) (exact at zero error, so the law is then tau_ff(t + lead)).
-    if settings.feedforward_state == "reference":
-        q_j, qd_j = ahead.q_rd, ahead.q_rd_dot
-    elif lead == 0.0 or not settings.predict_state:
-        q_j, qd_j = q_r, qd_r
-    else:
-        q_j, qd_j = ahead.q_rd - e, ahead.q_rd_dot - ed
-    q = np.concatenate([q_j, ahead.q_f])
-    qd = np.concatenate([qd_j, ahead.q_f_dot])
-    kp, kv = settings.gains(n)
-    ff, fb = _eq8(q, qd, ahead.q_rd_ddot, ahead.q_f_ddot, kp * e + kv * ed, settings.feedforward,
-                  settings.feedback, *_kernel_data(nominal_model))
-    return ControlTerms(ff + fb, ff, fb, e, ed)
+    if not (math.isfinite(t) and math.isfinite(lead)):
+        raise ValueError(f"t = {t!r} s and lead = {lead!r} s must be finite")
+    kp, kv = _gain_vectors(settings.Kp, settings.Kv, n)
+    return ControlTerms(*_eq8_sampled(ref.packed, ref.t_start, ref.step, float(t), lead, q_r, qd_r, kp, kv,
+                                      settings.feedforward, settings.feedback, settings.predict_state,
+                                      settings.feedforward_state == "reference", *_kernel_data(nominal_model)))
 
 
 def control_law(nominal_model: Model, trajectory, settings: ControllerSettings, t: float, q_r, qd_r,

@@ -415,7 +415,8 @@ def tip_deflections(model: Model, q) -> np.ndarray:
     q = np.asarray(q, float)
     if model.n_link_dof == 0:
         return np.zeros(q.shape[:-1] + (model.n_links,))
-    return q[..., model.tip_deflection_indices()]
+    nl = model.n_link_dof  # the slice of tip_deflection_indices(): cheaper than fancy indexing per step
+    return q[..., model.n_links + nl - 2::nl].copy()
 
 
 def locked_joint_frequencies(model: Model, q_r) -> np.ndarray:

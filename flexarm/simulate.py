@@ -138,7 +138,8 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
                          step: float = 1e-3, payload: float | None = None,
                          integrator_settings: IntegratorSettings | None = None,
                          variant: str | None = None, t_end: float | None = None,
-                         max_joint_error: float = 1.0, record_every: int = 1) -> SimulationResult:
+                         max_joint_error: float = 1.0, record_every: int = 1,
+                         coupling: str = "gauss-seidel") -> SimulationResult:
     """Sampled-data closed loop of the Eq. 8 law on the FEM plant over the trajectory window.
 
     plant_params: the plant (its own mesh; ``payload`` overrides its payload_mass if given).
@@ -150,7 +151,12 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
     diverged; the message says when and with which torque). ``record_every`` keeps every k-th
     communication point (and the last) in the result, for very small steps; the divergence check still runs
     at every step.
+    ``coupling``: "gauss-seidel" (default) measures at t_k and applies the torque over [t_k, t_k + h];
+    "jacobi" is what a master that exchanges all outputs after each step does (libcosim, the fmpy master's
+    Jacobi order): the controller at t_k sees the measurement of t_{k-1} (t_0 at k = 0), one step of delay.
     """
+    if coupling not in ("gauss-seidel", "jacobi"):
+        raise ValueError(f"coupling = {coupling!r} must be 'gauss-seidel' or 'jacobi'")
     if not (np.isfinite(step) and step > 0):
         raise ValueError(f"step = {step!r} s must be a positive finite number")
     integrator_settings = integrator_settings or IntegratorSettings()
@@ -194,8 +200,9 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
     qds = np.empty((kept.size, plant.n_dof))
     taus = np.empty((kept.size, n))
     wall = _time.perf_counter()
+    measured = state  # what the controller sees at t_k
     for k in range(n_steps + 1):
-        terms = control_terms(nominal, ref, settings, times[k], state.q[:n], state.qd[:n], lead=lead)
+        terms = control_terms(nominal, ref, settings, times[k], measured.q[:n], measured.qd[:n], lead=lead)
         tau = terms.tau
         if slot[k] >= 0:
             qs[slot[k]], qds[slot[k]], taus[slot[k]] = state.q, state.qd, tau
@@ -205,12 +212,14 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
                                   f"joint error {error:.3g} rad > {max_joint_error:g} rad, "
                                   f"max |tau| = {np.max(np.abs(tau)):.3g} N.m")
         if k < n_steps:
+            previous = state
             try:
                 state = advance(plant, state, tau, step, integrator_settings)
             except (IntegratorError, ValueError, np.linalg.LinAlgError) as exc:
                 raise ClosedLoopError(f"closed loop diverged at t = {times[k]:.6g} s (step {k}, h = {step:g} s): "
                                       f"plant step failed with max |tau| = {np.max(np.abs(tau)):.3g} N.m "
                                       f"({type(exc).__name__}: {exc})") from exc
+            measured = previous if coupling == "jacobi" else state
     wall = _time.perf_counter() - wall
 
     times = times[kept]
@@ -225,7 +234,7 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
         motion_end=_motion_end(trajectory), payload_kg=float(plant_params.payload_mass), wall_s=wall,
         variant=variant,
         info={"plant": plant_params.to_dict(), "nominal": nominal_params.to_dict(),
-              "settings": asdict(settings)},
+              "settings": asdict(settings), "coupling": coupling},
     )
 
 
@@ -246,11 +255,11 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
                 times=None, rest: float = 0.5, grid_step: float = 1e-3, step: float = 1e-3,
                 settings: ControllerSettings | None = None,
                 integrator_settings: IntegratorSettings | None = None, record_every: int = 1,
-                extra_rest: float = 0.0) -> SimulationResult:
+                extra_rest: float = 0.0, coupling: str = "gauss-seidel") -> SimulationResult:
     """Run one of the paper's scenarios on the FEM plant with a tip payload of ``payload_kg``.
 
     ``extra_rest`` (s) continues the run past the trajectory's end with the final reference held, to see
-    whether the errors settle (bounded) or keep growing (drift).
+    whether the errors settle (bounded) or keep growing (drift). ``coupling``: see ``simulate_closed_loop``.
 
     plant_params: default ``PAPER_ARM`` (Table 1, n_e = 2, geared motors). ``trajectory_si``: the stable-inversion trajectory
     (required for "feedforward" and "robust"; its metadata["arm"] is the nominal model, else the plant
@@ -283,4 +292,4 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
             settings = settings.replace(feedback=False)
     return simulate_closed_loop(plant_params, nominal, trajectory, settings, step=step, payload=payload_kg,
                                 integrator_settings=integrator_settings, variant=variant, record_every=record_every,
-                                t_end=trajectory.t_end + extra_rest)
+                                t_end=trajectory.t_end + extra_rest, coupling=coupling)

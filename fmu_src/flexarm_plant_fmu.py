@@ -10,6 +10,8 @@ import fmi_glue as glue  # noqa: E402  (rewritten at build time)
 
 _RES = glue.prepare_resources(__file__, BUILD_CONFIG)
 
+import math  # noqa: E402
+
 import numpy as np  # noqa: E402
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String  # noqa: E402,F401
 from pythonfmu.default_experiment import DefaultExperiment  # noqa: E402
@@ -24,7 +26,7 @@ _FIXED = Fmi2Variability.fixed
 _N = 3
 
 
-class FlexArmPlant(Fmi2Slave):
+class FlexArmPlant(glue.BulkReals, Fmi2Slave):
     author = "flexarm-fmu"
     description = ("Planar 3-link flexible arm (Euler-Bernoulli FEM, paper Table 1, geared joint motors); "
                    "inputs joint torques, outputs joint states and the exact FEM tip")
@@ -62,18 +64,19 @@ class FlexArmPlant(Fmi2Slave):
                 start=0.0, getter=lambda i=i: self.tau[i], setter=lambda v, i=i: self._set_tau(i, v))
         for i in range(_N):
             reg(self, Real, f"q[{i + 1}]", _O, unit="rad", description=f"joint angle {i + 1} (relative)",
-                getter=lambda i=i: self._q[i])
+                getter=lambda i=i: self._out[i])
         for i in range(_N):
             reg(self, Real, f"dq[{i + 1}]", _O, unit="rad/s", description=f"joint rate {i + 1}",
-                getter=lambda i=i: self._dq[i])
-        reg(self, Real, "tip_x", _O, unit="m", description="exact FEM end-effector x", getter=lambda: self._tip[0])
-        reg(self, Real, "tip_y", _O, unit="m", description="exact FEM end-effector y", getter=lambda: self._tip[1])
+                getter=lambda i=i: self._out[_N + i])
+        reg(self, Real, "tip_x", _O, unit="m", description="exact FEM end-effector x", getter=lambda: self._out[2 * _N])
+        reg(self, Real, "tip_y", _O, unit="m", description="exact FEM end-effector y",
+            getter=lambda: self._out[2 * _N + 1])
         for i in range(_N):
             reg(self, Real, f"y[{i + 1}]", _O, unit="rad", description=f"modified joint angle {i + 1} (Eq. 1)",
-                getter=lambda i=i: self._y[i])
+                getter=lambda i=i: self._out[2 * _N + 2 + i])
         for i in range(_N):
             reg(self, Real, f"w_tip[{i + 1}]", _O, unit="m", description=f"elastic tip deflection of link {i + 1}",
-                getter=lambda i=i: self._w[i])
+                getter=lambda i=i: self._out[3 * _N + 2 + i])
         reg(self, String, "flexarm_version", _O, description="version of the vendored flexarm package",
             getter=lambda: self.flexarm_version)
         reg(self, Real, "payload_mass", _P, unit="kg", description="tip point mass", variability=_FIXED,
@@ -105,6 +108,20 @@ class FlexArmPlant(Fmi2Slave):
             reg(self, Real, f"motor_inertia[{i + 1}]", _P, unit="kg.m2", description=f"reflected geared-motor "
                 f"inertia of joint {i + 1}", variability=_FIXED, getter=lambda i=i: self.motor_inertia[i],
                 setter=lambda v, i=i: self._set_item("motor_inertia", i, v, ">=0", "kg.m2"))
+        self.bind_slots(outputs={name: slot for slot, name in enumerate(self.OUTPUTS)},
+                        inputs={f"tau[{i + 1}]": i for i in range(_N)})
+
+    OUTPUTS = tuple(f"{v}[{i + 1}]" for v in ("q", "dq") for i in range(_N)) + ("tip_x", "tip_y") + tuple(
+        f"{v}[{i + 1}]" for v in ("y", "w_tip") for i in range(_N))  # the layout of self._out
+
+    def _output_array(self):
+        return self._out
+
+    def _input_array(self):
+        return self.tau  # checked at doStep
+
+    def _inputs_changed(self):
+        pass
 
     # ------------------------------------------------------------------------------------ setters
     @staticmethod
@@ -154,22 +171,24 @@ class FlexArmPlant(Fmi2Slave):
                     damping_ratio=self.damping_ratio, payload_mass=self.payload_mass, second_moments=None)
         return ArmParameters.from_dict(data)
 
+    # Every output in one array, filled once per step: [q, dq, tip_x, tip_y, y, w_tip]
     def _rest_outputs(self):
         """Outputs before initialisation: the arm at rest and undeformed at q0."""
         q = np.array(self.q0, float)
         angles = np.cumsum(q)
-        self._q, self._dq = q.copy(), np.zeros(_N)
-        self._tip = np.array([np.sum(np.array(self.length) * np.cos(angles)),
-                              np.sum(np.array(self.length) * np.sin(angles))])
-        self._y, self._w = q.copy(), np.zeros(_N)
+        lengths = np.array(self.length)
+        self._out = np.concatenate([q, np.zeros(_N), [np.sum(lengths * np.cos(angles)),
+                                                      np.sum(lengths * np.sin(angles))], q, np.zeros(_N)])
 
     def _update_outputs(self):
         q = self._state.q
-        self._q = q[:_N].copy()
-        self._dq = self._state.qd[:_N].copy()
-        self._tip = np.asarray(tip_position(self._model, q), float)
-        self._y = np.asarray(modified_joint_angles(self._model, q), float)
-        self._w = np.asarray(tip_deflections(self._model, q), float)
+        out = np.empty(4 * _N + 2)
+        out[:_N] = q[:_N]
+        out[_N:2 * _N] = self._state.qd[:_N]
+        out[2 * _N:2 * _N + 2] = tip_position(self._model, q)
+        out[2 * _N + 2:3 * _N + 2] = modified_joint_angles(self._model, q)
+        out[3 * _N + 2:] = tip_deflections(self._model, q)
+        self._out = out
 
     def _build(self):
         arm = self._arm()
@@ -210,10 +229,10 @@ class FlexArmPlant(Fmi2Slave):
         if bad:
             return self.rep.error(f"doStep refused: {bad}")
         tau = self.tau.copy()
-        for i in range(_N):
-            if not np.isfinite(tau[i]):
-                return self.rep.error(f"doStep at t = {current_time:.6g} s refused: input tau[{i + 1}] = "
-                                      f"{tau[i]!r} N.m is not finite")
+        if not all(map(math.isfinite, tau.tolist())):
+            i = next(i for i, v in enumerate(tau.tolist()) if not math.isfinite(v))
+            return self.rep.error(f"doStep at t = {current_time:.6g} s refused: input tau[{i + 1}] = "
+                                  f"{tau[i]!r} N.m is not finite")
         try:
             new = advance(self._model, self._state, tau, float(step_size), self._settings)
         except IntegratorError as exc:

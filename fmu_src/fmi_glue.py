@@ -7,6 +7,7 @@ Standard library only at import time: it runs before numpy is importable under a
 * ``pin_source_mtimes``: numba's on-disk cache (``__pycache__/*.nbi``) is keyed by the source file's
   (mtime, size). Unzipping gives the vendored sources a new mtime; setting it back to the build-time value
   lets numba reuse the kernels compiled at build time instead of compiling them again (~12 s).
+* ``BulkReals``: outputs and inputs held in arrays, read and written in bulk.
 * ``register``: variable registration with a unit. The unit is written as ``[unit]`` at the end of the
   description; the build's model-description post-processing turns it into ``unit=`` + UnitDefinitions.
 * ``Reporter``: error reporting that never raises (an exception escaping a slave call is fmi2Fatal).
@@ -82,6 +83,50 @@ def register(slave, kind, name, causality, *, unit=None, description="", getter=
     if start is not None:
         kwargs["start"] = start
     slave.register_variable(kind(name, **kwargs))
+
+
+class BulkReals:
+    """Mixin for a pythonfmu slave whose Real outputs are slots of one array and whose Real inputs are slots
+    of another: ``get_real`` / ``set_real`` serve a request for such variables only with one ``tolist`` /
+    one loop of item assignments instead of pythonfmu's checked per-variable getter and setter calls (a few
+    microseconds per call in a 1 ms loop). Any other request goes to pythonfmu unchanged.
+
+    After registering, the slave calls ``bind_slots(outputs={name: slot}, inputs={name: slot})`` and
+    provides ``_output_array()``, ``_input_array()`` and ``_inputs_changed()``; the registered getters and
+    setters stay (pythonfmu uses them for start values, and for mixed requests)."""
+
+    def bind_slots(self, outputs: dict, inputs: dict):
+        by_name = {v.name: v.value_reference for v in self.vars.values()}
+        self._output_slot = {by_name[name]: slot for name, slot in outputs.items()}
+        self._input_slot = {by_name[name]: slot for name, slot in inputs.items()}
+        self._requests = {}
+
+    def _slots(self, vrs, table):
+        key = (id(table), tuple(vrs))
+        slots = self._requests.get(key)
+        if slots is None:
+            if not all(vr in table for vr in key[1]):
+                return None
+            if len(self._requests) > 256:  # a host asking ever new combinations: keep it bounded
+                self._requests.clear()
+            slots = self._requests[key] = [table[vr] for vr in key[1]]
+        return slots
+
+    def get_real(self, vrs):
+        slots = self._slots(vrs, self._output_slot)
+        if slots is None:
+            return super().get_real(vrs)
+        values = self._output_array().tolist()
+        return [values[i] for i in slots]
+
+    def set_real(self, vrs, values):
+        slots = self._slots(vrs, self._input_slot)
+        if slots is None:
+            return super().set_real(vrs, values)
+        target = self._input_array()
+        for slot, value in zip(slots, values):
+            target[slot] = value
+        self._inputs_changed()
 
 
 def is_finite_number(value) -> bool:

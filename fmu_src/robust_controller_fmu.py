@@ -32,7 +32,7 @@ _N = 3
 _GAIN_NOTE = "; tau is NaN until a valid value is set"
 
 
-class RobustController(Fmi2Slave):
+class RobustController(glue.BulkReals, Fmi2Slave):
     author = "flexarm-fmu"
     description = ("Robust control law (Eq. 8) with the stable-inversion feedforward (Eq. 7) of the paper's "
                    "circle; tau is direct feedthrough of q, dq")
@@ -50,8 +50,8 @@ class RobustController(Fmi2Slave):
         self.feedback = True
         self.time_offset = 0.0
         self.feedforward_lead = float(defaults.lead(BUILD_CONFIG.get("step_size", 1e-3)))
-        self.q = np.array(BUILD_CONFIG.get("q0", [0.0] * _N), float)
-        self.dq = np.zeros(_N)
+        self._inputs = np.concatenate([np.array(BUILD_CONFIG.get("q0", [0.0] * _N), float), np.zeros(_N)])
+        self.q, self.dq = self._inputs[:_N], self._inputs[_N:]  # views: the inputs live in one array
         self.flexarm_version = flexarm.__version__
         self._t0 = float(BUILD_CONFIG.get("start_time", 0.0))
         self._time = self._t0
@@ -59,8 +59,8 @@ class RobustController(Fmi2Slave):
         self._init_error = None
         self._ref = None
         self._nominal = None
-        self._cache_key = None
-        self._cache = None
+        self._settings = None  # ControllerSettings of the current parameters, built when first needed
+        self._outputs = None  # [tau, q_ref, tip_ref] at the current time and inputs; None = to compute
         self._reported = set()
 
         reg = glue.register
@@ -68,17 +68,17 @@ class RobustController(Fmi2Slave):
             for i in range(_N):
                 reg(self, Real, f"{name}[{i + 1}]", _I, unit=unit, description=f"{what} {i + 1}",
                     start=float(getattr(self, name)[i]), getter=lambda i=i, n=name: getattr(self, n)[i],
-                    setter=lambda v, i=i, n=name: getattr(self, n).__setitem__(i, v))
+                    setter=lambda v, i=i, n=name: self._set_input(n, i, v))
         for i in range(_N):
             reg(self, Real, f"tau[{i + 1}]", _O, unit="N.m", description=f"joint torque {i + 1} (Eq. 8)",
-                getter=lambda i=i: self._tau()[i])
+                getter=lambda i=i: self._output(i))
         for i in range(_N):
             reg(self, Real, f"q_ref[{i + 1}]", _O, unit="rad", description=f"desired joint angle {i + 1} q_rd",
-                getter=lambda i=i: self._sample("q_rd", i))
+                getter=lambda i=i: self._output(_N + i))
         reg(self, Real, "tip_ref_x", _O, unit="m", description="end-effector reference x",
-            getter=lambda: self._sample("tip_desired", 0))
+            getter=lambda: self._output(2 * _N))
         reg(self, Real, "tip_ref_y", _O, unit="m", description="end-effector reference y",
-            getter=lambda: self._sample("tip_desired", 1))
+            getter=lambda: self._output(2 * _N + 1))
         reg(self, String, "flexarm_version", _O, description="version of the vendored flexarm package",
             getter=lambda: self.flexarm_version)
         reg(self, Real, "Kp", _P, unit="1/s2", description="position gain (Eq. 8, paper Eq. 30)",
@@ -89,9 +89,9 @@ class RobustController(Fmi2Slave):
             setter=lambda v: self._set_finite("Kv", v, "1/s", True, _GAIN_NOTE))
         reg(self, Boolean, "feedforward", _P, description="include the feedforward terms of Eq. 8",
             variability=_TUNABLE, getter=lambda: self.feedforward,
-            setter=lambda v: setattr(self, "feedforward", bool(v)))
+            setter=lambda v: self._set_switch("feedforward", v))
         reg(self, Boolean, "feedback", _P, description="include the PD feedback terms of Eq. 8",
-            variability=_TUNABLE, getter=lambda: self.feedback, setter=lambda v: setattr(self, "feedback", bool(v)))
+            variability=_TUNABLE, getter=lambda: self.feedback, setter=lambda v: self._set_switch("feedback", v))
         reg(self, Real, "time_offset", _P, unit="s", description="added to the simulation time to read the "
             "trajectory", variability=_FIXED, getter=lambda: self.time_offset,
             setter=lambda v: self._set_finite("time_offset", v, "s", nonneg=False))
@@ -99,9 +99,29 @@ class RobustController(Fmi2Slave):
             "instant (default half the DefaultExperiment step, as flexarm.simulate)", variability=_FIXED,
             getter=lambda: self.feedforward_lead,
             setter=lambda v: self._set_finite("feedforward_lead", v, "s", nonneg=True))
+        self.bind_slots(outputs={name: slot for slot, name in enumerate(self.OUTPUTS)},
+                        inputs={name: slot for slot, name in enumerate(self.INPUTS)})
+
+    OUTPUTS = tuple(f"{v}[{i + 1}]" for v in ("tau", "q_ref") for i in range(_N)) + ("tip_ref_x", "tip_ref_y")
+    INPUTS = tuple(f"{v}[{i + 1}]" for v in ("q", "dq") for i in range(_N))  # the layout of self._inputs
+
+    def _input_array(self):
+        return self._inputs
+
+    def _inputs_changed(self):
+        self._outputs = None
 
     # ------------------------------------------------------------------------------------ setters
+    def _set_input(self, name, i, v):
+        getattr(self, name)[i] = v  # checked when tau is computed (a non-finite input gives tau = NaN + error)
+        self._outputs = None
+
+    def _set_switch(self, name, v):
+        setattr(self, name, bool(v))
+        self._settings = self._outputs = None
+
     def _set_finite(self, name, v, unit, nonneg, consequence=""):
+        self._settings = self._outputs = None
         if not (glue.is_finite_number(v) and (v >= 0.0 or not nonneg)):
             msg = (f"{name} = {v!r} {unit} rejected: must be a finite number{' >= 0' if nonneg else ''} "
                    f"(keeping {getattr(self, name)!r}{consequence})")
@@ -125,40 +145,47 @@ class RobustController(Fmi2Slave):
             return False
         return True
 
-    def _sample(self, field, i):
-        if not self._ready():
-            return math.nan
-        try:
-            return float(getattr(self._ref(self._time + self.time_offset), field)[i])
-        except Exception as exc:
-            self._error_once(f"reference at t = {self._time!r} s failed: {type(exc).__name__}: {exc}")
-            return math.nan
+    def _output_array(self):
+        if self._outputs is None:
+            self._outputs = self._compute_outputs()
+        return self._outputs
 
-    def _tau(self):
-        key = (self._time, tuple(self.q), tuple(self.dq), self.Kp, self.Kv, self.feedforward, self.feedback,
-               self.time_offset, self.feedforward_lead, self._ref is not None, len(self._rejected))
-        if key == self._cache_key:
-            return self._cache
-        tau = np.full(_N, math.nan)
-        if self._ready():
-            bad = [f"{n}[{i + 1}] = {v!r}" for n in ("q", "dq") for i, v in enumerate(getattr(self, n))
+    def _output(self, i):
+        return self._output_array()[i]
+
+    def _compute_outputs(self) -> np.ndarray:
+        """[tau, q_ref, tip_ref] at the current time and inputs, computed once per change; NaN where
+        unavailable (the reason is logged once)."""
+        out = np.full(2 * _N + 2, math.nan)
+        if not self._ready():
+            return out
+        t = self._time + self.time_offset
+        try:
+            row = self._ref.row(t)  # TrajectorySample order: q_rd first, tip_desired last
+            out[_N:2 * _N] = row[:_N]
+            out[2 * _N:] = row[-2:]
+        except Exception as exc:
+            self._error_once(f"reference at t = {t!r} s failed: {type(exc).__name__}: {exc}")
+            return out
+        if not all(map(math.isfinite, self._inputs.tolist())):
+            bad = [f"{n}[{i + 1}] = {v!r}" for n in ("q", "dq") for i, v in enumerate(getattr(self, n).tolist())
                    if not math.isfinite(v)]
-            if bad:
-                self._error_once(f"tau at t = {self._time:.6g} s not computed: input {', '.join(bad)} not finite")
-            else:
-                try:
-                    settings = ControllerSettings(Kp=self.Kp, Kv=self.Kv, feedforward=self.feedforward,
-                                                  feedback=self.feedback, feedforward_lead=self.feedforward_lead)
-                    tau = control_terms(self._nominal, self._ref, settings, self._time + self.time_offset,
-                                        self.q.copy(), self.dq.copy(), lead=self.feedforward_lead).tau
-                except Exception as exc:
-                    self._error_once(f"tau at t = {self._time:.6g} s failed: {type(exc).__name__}: {exc}")
-        self._cache_key, self._cache = key, tau
-        return tau
+            self._error_once(f"tau at t = {self._time:.6g} s not computed: input {', '.join(bad)} not finite")
+            return out
+        try:
+            if self._settings is None:
+                self._settings = ControllerSettings(Kp=self.Kp, Kv=self.Kv, feedforward=self.feedforward,
+                                                    feedback=self.feedback, feedforward_lead=self.feedforward_lead)
+            out[:_N] = control_terms(self._nominal, self._ref, self._settings, t, self.q, self.dq,
+                                     lead=self.feedforward_lead).tau
+        except Exception as exc:
+            self._error_once(f"tau at t = {self._time:.6g} s failed: {type(exc).__name__}: {exc}")
+        return out
 
     # ------------------------------------------------------------------------------------ FMI calls
     def setup_experiment(self, start_time, stop_time, tolerance):
         self._t0 = self._time = float(start_time)
+        self._outputs = None
 
     def enter_initialization_mode(self):
         self.rep.info(f"flexarm {flexarm.__version__} from {flexarm.__name__}")
@@ -168,15 +195,16 @@ class RobustController(Fmi2Slave):
             trajectory = load_trajectory(path, expected_arm=nominal)
             self._ref = TrajectoryInterpolator(trajectory)
             self._nominal = build_model(nominal)
+            self._outputs = None
             self._init_error = None
             self.rep.info(f"trajectory {path} loaded: [{trajectory.t_start}, {trajectory.t_end}] s, "
                           f"{len(trajectory.times)} samples, arm hash {nominal.parameter_hash()[:16]}")
         except TrajectoryFileError as exc:
-            self._ref = None
+            self._ref = self._outputs = None
             self._init_error = f"trajectory not loaded: {exc}"
             return self.rep.error(self._init_error)
         except Exception as exc:
-            self._ref = None
+            self._ref = self._outputs = None
             self._init_error = f"trajectory not loaded: {type(exc).__name__}: {exc}"
             return self.rep.error(self._init_error)
         return True
@@ -194,6 +222,7 @@ class RobustController(Fmi2Slave):
             return self.rep.error("doStep refused: " + ("; ".join(self._rejected.values()) if self._rejected
                                                          else self._init_error or "not initialised"))
         self._time = float(current_time) + float(step_size)
+        self._outputs = None
         return True
 
     # ------------------------------------------------------------------------------------ FMU state
@@ -204,12 +233,12 @@ class RobustController(Fmi2Slave):
                 **{k: getattr(self, k) for k in self._SCALARS}}
 
     def _set_fmu_state(self, state):
-        self.q = np.array(state["q"], float)
-        self.dq = np.array(state["dq"], float)
+        self.q[:] = state["q"]
+        self.dq[:] = state["dq"]
         self._rejected = dict(state["rejected"])
         for k in self._SCALARS:
             setattr(self, k, state[k])
-        self._cache_key = None
+        self._settings = self._outputs = None
 
     @staticmethod
     def _fmu_state_to_bytes(state):

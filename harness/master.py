@@ -26,9 +26,10 @@ from ctypes import byref
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.lib.recfunctions import unstructured_to_structured
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2True, fmi2ValueReference, fmi2Warning
 
 COUPLINGS = ("gauss-seidel", "jacobi")
 
@@ -145,13 +146,62 @@ class _Instance:
             self.slave.freeInstance()
 
 
+class _FmiCallFailed(Exception):
+    def __init__(self, instance: str, function: str, status: int):
+        label = {2: "discard", 3: "error", 4: "fatal"}.get(status, "illegal return code")
+        super().__init__(f"{instance}.{function} returned status {status} ({label})")
+        self.function = function
+
+
+class _Reader:
+    """One fmi2GetReal per step for a component: the union of its connected and recorded outputs, into a
+    preallocated buffer (``values`` views it), through the raw ctypes function fmpy loaded (fmpy's wrapper
+    adds microseconds per call, which is most of a step of these FMUs)."""
+
+    def __init__(self, instance: _Instance, vrs: list[int]):
+        self.instance = instance
+        self.n = len(vrs)
+        self.vrs = (fmi2ValueReference * self.n)(*vrs)
+        self.buffer = (fmi2Real * self.n)()
+        self.values = np.ctypeslib.as_array(self.buffer)
+        self.get_real = instance.slave.dll.fmi2GetReal
+
+    def read(self):
+        status = self.get_real(self.instance.slave.component, self.vrs, self.n, self.buffer)
+        if status > fmi2Warning:
+            raise _FmiCallFailed(self.instance.name, "fmi2GetReal", status)
+
+
+class _Writer:
+    """One fmi2SetReal per step and (source, target) pair: source values ``picks`` -> target inputs."""
+
+    def __init__(self, reader: _Reader, picks: list[int], target: _Instance, vrs: list[int]):
+        self.reader = reader
+        self.picks = np.array(picks)
+        self.target = target
+        self.n = len(vrs)
+        self.vrs = (fmi2ValueReference * self.n)(*vrs)
+        self.buffer = (fmi2Real * self.n)()
+        self.values = np.ctypeslib.as_array(self.buffer)
+        self.set_real = target.slave.dll.fmi2SetReal
+
+    def write(self):
+        self.values[:] = self.reader.values[self.picks]
+        status = self.set_real(self.target.slave.component, self.vrs, self.n, self.buffer)
+        if status > fmi2Warning:
+            raise _FmiCallFailed(self.target.name, "fmi2SetReal", status)
+
+
 def simulate_system(components: list[Component], connections, step: float = 1e-3, start_time=None,
                     stop_time=None, coupling: str = "gauss-seidel", record=None, progress=None) -> LoopResult:
     """Co-simulate ``components`` (visited in this order) coupled by ``connections`` =
     [(source component, output, target component, input), ...] with a fixed communication ``step``.
 
     start/stop time default to the first component's DefaultExperiment. ``record`` = {component: [names]}
-    (default: every connected variable). ``progress`` is an optional callable(t) called every 1000 steps.
+    (default: every connected variable); each row holds the outputs as they were read for that
+    communication point's exchange, i.e. the values passed on. ``progress`` is an optional callable(t)
+    called every 1000 steps. A failing call (status discard, error or fatal) ends the run with
+    ``completed`` False, the rows before it kept and ``message`` naming the component, function and time.
     """
     if coupling not in COUPLINGS:
         raise ValueError(f"coupling = {coupling!r} must be one of {', '.join(COUPLINGS)}")
@@ -163,75 +213,85 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
     n_steps = int(round((stop_time - start_time) / step))
     if n_steps < 1:
         raise ValueError(f"[{start_time}, {stop_time}] s is shorter than one step of {step} s")
+    if record is None:
+        record = {}
+        for source, output, target, input_ in connections:
+            record.setdefault(source, []).append(output)
     instances = {}
     try:
         for component in components:
             instances[component.name] = _Instance(component, start_time, stop_time)
-        links = []
-        for source, output, target, input_ in connections:
-            links.append((instances[source], instances[source].vr(output), instances[target],
-                          instances[target].vr(input_)))
         order = [instances[c.name] for c in components]
-        # One getReal/setReal per (source, target) pair and step: each FMI call into a Python FMU costs
-        # microseconds, so the values travel as vectors.
-        bundles = {}
-        for src, vr, dst, dst_vr in links:
-            bundle = bundles.setdefault((src.name, dst.name), (src, dst, [], []))
-            bundle[2].append(vr)
-            bundle[3].append(dst_vr)
-        by_source = {inst.name: [b for (s_name, _), b in bundles.items() if s_name == inst.name] for inst in order}
-
-        def propagate():  # each component's outputs reach their targets before the next is read
-            for inst in order:
-                for src, dst, vrs, dst_vrs in by_source[inst.name]:
-                    dst.slave.setReal(dst_vrs, src.slave.getReal(vrs))
-
-        propagate()  # consistent initial inputs (initialization mode), whatever the coupling
-        for instance in instances.values():
-            instance.slave.exitInitializationMode()
-        if record is None:
-            record = {}
-            for source, output, target, input_ in connections:
-                record.setdefault(source, []).append(output)
-        columns = [(instances[c], instances[c].vr(v), f"{c}.{v}") for c, names in record.items() for v in names]
+        for name in list(record) + [c[0] for c in connections] + [c[2] for c in connections]:
+            if name not in instances:
+                raise ValueError(f"no component named {name!r}")
+        # per component: the outputs it reads each step (connected first, then recorded) ...
+        reads = {inst.name: [] for inst in order}
+        for source, output, _, _ in connections:
+            if output not in reads[source]:
+                reads[source].append(output)
+        for source, names in record.items():
+            reads[source] += [v for v in names if v not in reads[source]]
+        readers = {inst.name: _Reader(inst, [inst.vr(v) for v in reads[inst.name]]) for inst in order
+                   if reads[inst.name]}
+        # ... and one writer per (source, target) pair
+        pairs = {}
+        for source, output, target, input_ in connections:
+            picks, vrs = pairs.setdefault((source, target), ([], []))
+            picks.append(reads[source].index(output))
+            vrs.append(instances[target].vr(input_))
+        writers = {inst.name: [] for inst in order}
+        for (source, target), (picks, vrs) in pairs.items():
+            writers[source].append(_Writer(readers[source], picks, instances[target], vrs))
+        columns = [(c, reads[c].index(v), f"{c}.{v}") for c, names in record.items() for v in names]
+        picks_by_reader = {name: (readers[name], np.array([j for c, j, _ in columns if c == name]),
+                                  np.array([k for k, (c, _, _) in enumerate(columns, 1) if c == name]))
+                           for name in record}
         rows = np.empty((n_steps + 1, len(columns) + 1))
 
-        def exchange():
-            if coupling == "jacobi":
-                values = [src.slave.getReal(vrs) for src, _, vrs, _ in bundles.values()]
-                for (_, dst, _, dst_vrs), value in zip(bundles.values(), values):
-                    dst.slave.setReal(dst_vrs, value)
-            else:
-                propagate()
+        def seidel():  # each component's outputs reach their targets before the next one is read
+            for inst in order:
+                if inst.name in readers:
+                    readers[inst.name].read()
+                    for writer in writers[inst.name]:
+                        writer.write()
 
-        readers = {}
-        for j, (inst, vr, _) in enumerate(columns, 1):
-            entry = readers.setdefault(inst.name, (inst, [], []))
-            entry[1].append(vr)
-            entry[2].append(j)
+        def jacobi():  # every output read before any input is set
+            for reader in readers.values():
+                reader.read()
+            for inst in order:
+                for writer in writers[inst.name]:
+                    writer.write()
 
-        def sample(k, t):
-            rows[k, 0] = t
-            for inst, vrs, cols in readers.values():
-                rows[k, cols] = inst.slave.getReal(vrs)
-
-        wall = _time.perf_counter()
+        exchange = jacobi if coupling == "jacobi" else seidel
         message, completed, kept = "completed", True, n_steps + 1
-        for k in range(n_steps + 1):
-            t = start_time + k * step
-            exchange()
-            sample(k, t)
-            if k == n_steps:
-                break
-            try:
-                for inst in order:
-                    inst.slave.doStep(currentCommunicationPoint=t, communicationStepSize=step)
-            except FMICallException as exc:
-                completed, kept = False, k + 1
-                message = f"{inst.name}.doStep at t = {t:.6g} s returned status {exc.status}"
-                break
-            if progress is not None and k % 1000 == 0:
-                progress(t)
+        try:
+            seidel()  # consistent initial inputs (initialization mode), whatever the coupling
+            for instance in order:
+                instance.slave.exitInitializationMode()
+        except (_FmiCallFailed, FMICallException) as exc:
+            raise ValueError(f"initialisation failed: {exc}") from exc
+        do_steps = [(inst, inst.slave.dll.fmi2DoStep, inst.slave.component) for inst in order]
+        wall = _time.perf_counter()
+        k = 0
+        try:
+            for k in range(n_steps + 1):
+                t = start_time + k * step
+                exchange()
+                rows[k, 0] = t
+                for reader, picks, cols in picks_by_reader.values():
+                    rows[k, cols] = reader.values[picks]
+                if k == n_steps:
+                    break
+                for inst, do_step, component in do_steps:
+                    status = do_step(component, t, step, fmi2True)
+                    if status > fmi2Warning:
+                        raise _FmiCallFailed(inst.name, "fmi2DoStep", status)
+                if progress is not None and k % 1000 == 0:
+                    progress(t)
+        except _FmiCallFailed as exc:
+            completed, message = False, f"{exc} at t = {start_time + k * step:.6g} s"
+            kept = k + 1 if exc.function == "fmi2DoStep" else k  # a failed exchange leaves row k incomplete
         wall = _time.perf_counter() - wall
     finally:
         for instance in instances.values():
@@ -240,7 +300,7 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
             except Exception:  # an instance that failed fatally may refuse terminate/free
                 pass
     dtype = [("time", float)] + [(name, float) for _, _, name in columns]
-    result = np.array([tuple(r) for r in rows[:kept]], dtype=dtype)
+    result = unstructured_to_structured(rows[:kept], dtype=np.dtype(dtype))
     return LoopResult(result, completed, stop_time, message, wall, list(fmi_log().messages))
 
 

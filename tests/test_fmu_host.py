@@ -37,8 +37,9 @@ def test_c_host_closed_loop(built_fmus, tmp_path):
     assert np.abs(np.array(final) - np.array(expected)).max() < 1e-12, (final, expected)
 
 
-def _libcosim_run(plant, ctrl, n_steps, t0=-0.5):
-    """Run the loop under libcosim in a subprocess (libcosim may take the process down on error)."""
+def _libcosim_runs(plant, ctrl, n_steps, payloads, t0=-0.5):
+    """The loop under libcosim, once per payload, in a subprocess (libcosim may take the process down on
+    error): {payload: {"ok", "tip_x", "tip_y"}} at libcosim's samples t0 + k h, k = 0 .. n_steps - 1."""
     code = f"""
 import json, sys, numpy as np
 from libcosimpy.CosimExecution import CosimExecution
@@ -48,56 +49,85 @@ from libcosimpy.CosimEnums import CosimVariableType
 from libcosimpy.CosimLogging import log_output_level, CosimLogLevel
 log_output_level(CosimLogLevel.ERROR)
 NS = 1_000_000
-ex = CosimExecution.from_step_size(step_size=NS)
-p = ex.add_local_slave(CosimLocalSlave(fmu_path={str(plant)!r}, instance_name="plant"))
-c = ex.add_local_slave(CosimLocalSlave(fmu_path={str(ctrl)!r}, instance_name="ctrl"))
-vr = lambda s: {{v.name.decode(): v.reference for v in ex.slave_variables(s)}}
-pv, cv = vr(p), vr(c)
-for i in (1, 2, 3):
-    ex.connect_real_variables(p, pv[f"q[{{i}}]"], c, cv[f"q[{{i}}]"])
-    ex.connect_real_variables(p, pv[f"dq[{{i}}]"], c, cv[f"dq[{{i}}]"])
-    ex.connect_real_variables(c, cv[f"tau[{{i}}]"], p, pv[f"tau[{{i}}]"])
-ex.real_initial_value(c, cv["time_offset"], {t0!r})  # libcosim's clock starts at 0, the window at t0
-ts = CosimObserver.create_time_series()
-ex.add_observer(ts)
-series = [(p, pv["tip_x"]), (p, pv["tip_y"]), (c, cv["tip_ref_x"]), (c, cv["tip_ref_y"])]
-for s, v in series:
-    ts.start_time_series(s, v, CosimVariableType.REAL)
-ok = ex.simulate_until(target_time={n_steps} * NS)
-out = {{"ok": bool(ok)}}
-for k, (s, v) in enumerate(series):
-    times, steps, vals = ts.time_series_real_samples(s, v, 0, {n_steps + 10})
-    out[str(k)] = [list(map(int, times)), list(map(float, vals))]
+out = {{}}
+for payload in {list(payloads)!r}:
+    ex = CosimExecution.from_step_size(step_size=NS)
+    p = ex.add_local_slave(CosimLocalSlave(fmu_path={str(plant)!r}, instance_name="plant"))
+    c = ex.add_local_slave(CosimLocalSlave(fmu_path={str(ctrl)!r}, instance_name="ctrl"))
+    vr = lambda s: {{v.name.decode(): v.reference for v in ex.slave_variables(s)}}
+    pv, cv = vr(p), vr(c)
+    for i in (1, 2, 3):
+        ex.connect_real_variables(p, pv[f"q[{{i}}]"], c, cv[f"q[{{i}}]"])
+        ex.connect_real_variables(p, pv[f"dq[{{i}}]"], c, cv[f"dq[{{i}}]"])
+        ex.connect_real_variables(c, cv[f"tau[{{i}}]"], p, pv[f"tau[{{i}}]"])
+    ex.real_initial_value(c, cv["time_offset"], {t0!r})  # libcosim's clock starts at 0, the window at t0
+    ex.real_initial_value(p, pv["payload_mass"], float(payload))
+    ts = CosimObserver.create_time_series(buffer_size={n_steps + 10})  # the default keeps 10000 samples
+    ex.add_observer(ts)
+    ts.start_time_series(p, pv["tip_x"], CosimVariableType.REAL)
+    ts.start_time_series(p, pv["tip_y"], CosimVariableType.REAL)
+    run = {{"ok": bool(ex.simulate_until(target_time={n_steps} * NS))}}
+    for name in ("tip_x", "tip_y"):
+        times, steps, vals = ts.time_series_real_samples(p, pv[name], 0, {n_steps + 10})
+        run[name] = list(map(float, vals))
+    out[str(payload)] = run
 print("RESULT" + json.dumps(out))
 """
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     import json
-    return json.loads(run.stdout.split("RESULT", 1)[1])
+    return {float(k): v for k, v in json.loads(run.stdout.split("RESULT", 1)[1]).items()}
 
 
-def test_libcosim_runs_the_loop_like_the_master_jacobi_coupling(built_fmus):
-    """libcosim (C++ master, fixed-step Jacobi) runs the closed loop over [-0.5, 2.0] s of the window and its
-    exact tip agrees with the project's fmpy master in Jacobi order within 1e-6 m; the one-step delay of that
-    coupling is quantified against Gauss-Seidel."""
+def _tip_error_figures(tip, tip_desired):
+    error = np.linalg.norm(tip - tip_desired, axis=1)
+    return float(error.max()), float(np.sqrt(np.mean(error**2)))
+
+
+def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
+    """libcosim (C++ master, fixed-step Jacobi) runs the paper scenario (Mp = 0 and 5 kg, the whole window,
+    1 ms). Its tip-error figures agree with flexarm.simulate's in-process loop within 5 % when both couple
+    the same way (Jacobi: the torque applied over [t_k, t_k + h] was computed from the measurement of
+    t_{k-1}); the effect of that one-step delay is the Jacobi vs Gauss-Seidel difference of the in-process
+    loop. The exact tip also agrees with the project's fmpy master in Jacobi order within 1e-6 m (Mp = 0)."""
     pytest.importorskip("libcosimpy")
-    from harness.master import loop_metrics, paper_loop
+    import build_fmu
+    from flexarm.control import ControllerSettings
+    from flexarm.params import PAPER_ARM
+    from flexarm.simulate import simulate_closed_loop
+    from flexarm.trajectory import load_trajectory
+    from harness.master import paper_loop
 
-    n = 2500
+    nominal = PAPER_ARM.replace(payload_mass=0.0)
+    traj = load_trajectory(build_fmu.trajectory_file(nominal, 12.0, build_fmu.DEFAULT_CACHE), expected_arm=nominal)
+    n = len(traj.times) - 1
     t = time.perf_counter()
-    res = _libcosim_run(built_fmus["plant"]["path"], built_fmus["controller"]["path"], n)
+    cosim = _libcosim_runs(built_fmus["plant"]["path"], built_fmus["controller"]["path"], n, (0.0, 5.0),
+                           t0=traj.t_start)
     wall = time.perf_counter() - t
-    assert res["ok"]
-    tip = np.stack([res["0"][1], res["1"][1]], axis=1)  # the time series drops the last sample
-    jacobi = paper_loop(str(built_fmus["plant"]["path"]), str(built_fmus["controller"]["path"]),
-                        coupling="jacobi", stop_time=-0.5 + n * 1e-3)
-    seidel = paper_loop(str(built_fmus["plant"]["path"]), str(built_fmus["controller"]["path"]),
-                        coupling="gauss-seidel", stop_time=-0.5 + n * 1e-3)
-    assert jacobi.completed and seidel.completed
-    master_tip = np.stack([jacobi.result["plant.tip_x"], jacobi.result["plant.tip_y"]], axis=1)[: len(tip)]
-    diff = np.abs(tip - master_tip).max()
-    delayed, prompt = loop_metrics(jacobi, 0.0), loop_metrics(seidel, 0.0)
-    print(f"\nlibcosim: {len(tip)} samples in {wall:.1f} s; |tip - master Jacobi tip| max {diff:.3g} m; tip error "
-          f"max: Jacobi {delayed['tip_error_max_m']:.3g} m vs Gauss-Seidel {prompt['tip_error_max_m']:.3g} m")
-    assert diff < 1e-6
-    assert delayed["tip_error_max_m"] > prompt["tip_error_max_m"]  # the delay costs accuracy
+    lines = [f"libcosim: 2 runs of {n} steps in {wall:.1f} s (subprocess incl. start-up)"]
+    for payload, run in cosim.items():
+        assert run["ok"]
+        tip = np.stack([run["tip_x"], run["tip_y"]], axis=1)
+        m = len(tip)  # libcosim's time series drops the last sample
+        assert m >= n - 1
+        loops = {c: simulate_closed_loop(PAPER_ARM, nominal, traj, ControllerSettings(), payload=payload, coupling=c)
+                 for c in ("jacobi", "gauss-seidel")}
+        cosim_max, cosim_rms = _tip_error_figures(tip, loops["jacobi"].tip_desired[:m])
+        jac_max, jac_rms = _tip_error_figures(loops["jacobi"].tip[:m], loops["jacobi"].tip_desired[:m])
+        gs_max, gs_rms = _tip_error_figures(loops["gauss-seidel"].tip[:m], loops["gauss-seidel"].tip_desired[:m])
+        lines.append(f"Mp = {payload:g} kg: tip error max / rms: libcosim {cosim_max:.4g} / {cosim_rms:.4g} m, "
+                     f"in-process Jacobi {jac_max:.4g} / {jac_rms:.4g} m, in-process Gauss-Seidel {gs_max:.4g} / "
+                     f"{gs_rms:.4g} m (delay effect x{jac_max / gs_max:.3g} on the max); "
+                     f"|tip libcosim - in-process Jacobi| max {np.abs(tip - loops['jacobi'].tip[:m]).max():.3g} m")
+        assert abs(cosim_max - jac_max) <= 0.05 * jac_max
+        assert abs(cosim_rms - jac_rms) <= 0.05 * jac_rms
+        if payload == 0.0:
+            master = paper_loop(str(built_fmus["plant"]["path"]), str(built_fmus["controller"]["path"]),
+                                coupling="jacobi")
+            assert master.completed
+            master_tip = np.stack([master.result["plant.tip_x"], master.result["plant.tip_y"]], axis=1)[:m]
+            diff = np.abs(tip - master_tip).max()
+            lines.append(f"|tip libcosim - fmpy master Jacobi| max {diff:.3g} m")
+            assert diff < 1e-6
+    print("\n" + "\n".join(lines))
