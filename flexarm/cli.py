@@ -276,6 +276,12 @@ def results_table(rows) -> str:
 def cmd_bench(args) -> int:
     from .bench import benchmark, format_benchmark, stage1_benchmark
 
+    if args.fmu:
+        from harness.bench import format_loop_benchmark, loop_benchmark
+
+        result = loop_benchmark(*_fmus(), repeats=min(args.repeats, 5))
+        print(json.dumps(result) if args.json else format_loop_benchmark(result))
+        return 0
     if args.stage1:
         result = stage1_benchmark(repeats=min(args.repeats, 3))
         if args.json:
@@ -329,6 +335,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="dynamics and integrator benchmark (medians)")
     bench.add_argument("--repeats", type=int, default=7)
     bench.add_argument("--stage1", action="store_true", help="time the stage-1 trajectory per mesh instead")
+    bench.add_argument("--fmu", action="store_true", help="time the closed loop through the built FMUs "
+                       "(dist/) and split it into FMI overhead, physics and control")
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(func=cmd_bench)
 

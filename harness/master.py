@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time as _time
+import ctypes
 from ctypes import byref
 from dataclasses import dataclass, field
 
@@ -173,20 +174,26 @@ class _Reader:
 
 
 class _Writer:
-    """One fmi2SetReal per step and (source, target) pair: source values ``picks`` -> target inputs."""
+    """One fmi2SetReal per step and (source, target) pair: source values ``picks`` -> target inputs. When the
+    picks are consecutive the buffer is that stretch of the reader's buffer itself (no copy)."""
 
     def __init__(self, reader: _Reader, picks: list[int], target: _Instance, vrs: list[int]):
         self.reader = reader
-        self.picks = np.array(picks)
         self.target = target
         self.n = len(vrs)
         self.vrs = (fmi2ValueReference * self.n)(*vrs)
-        self.buffer = (fmi2Real * self.n)()
-        self.values = np.ctypeslib.as_array(self.buffer)
+        if picks == list(range(picks[0], picks[0] + self.n)):
+            self.picks = None
+            self.buffer = (fmi2Real * self.n).from_buffer(reader.buffer, picks[0] * ctypes.sizeof(fmi2Real))
+        else:
+            self.picks = np.array(picks)
+            self.buffer = (fmi2Real * self.n)()
+            self.values = np.ctypeslib.as_array(self.buffer)
         self.set_real = target.slave.dll.fmi2SetReal
 
     def write(self):
-        self.values[:] = self.reader.values[self.picks]
+        if self.picks is not None:
+            self.values[:] = self.reader.values[self.picks]
         status = self.set_real(self.target.slave.component, self.vrs, self.n, self.buffer)
         if status > fmi2Warning:
             raise _FmiCallFailed(self.target.name, "fmi2SetReal", status)
@@ -244,9 +251,16 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
         for (source, target), (picks, vrs) in pairs.items():
             writers[source].append(_Writer(readers[source], picks, instances[target], vrs))
         columns = [(c, reads[c].index(v), f"{c}.{v}") for c, names in record.items() for v in names]
-        picks_by_reader = {name: (readers[name], np.array([j for c, j, _ in columns if c == name]),
-                                  np.array([k for k, (c, _, _) in enumerate(columns, 1) if c == name]))
-                           for name in record}
+        recorders = []  # (reader values, which of them, row columns); slices when they are consecutive
+        for name in record:
+            picks = [j for c, j, _ in columns if c == name]
+            cols = [k for k, (c, _, _) in enumerate(columns, 1) if c == name]
+            if not picks:
+                continue
+            consecutive = lambda x: x == list(range(x[0], x[0] + len(x)))  # noqa: E731
+            recorders.append((readers[name].values,
+                              slice(picks[0], picks[-1] + 1) if consecutive(picks) else np.array(picks),
+                              slice(cols[0], cols[-1] + 1) if consecutive(cols) else np.array(cols)))
         rows = np.empty((n_steps + 1, len(columns) + 1))
 
         def seidel():  # each component's outputs reach their targets before the next one is read
@@ -279,8 +293,8 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
                 t = start_time + k * step
                 exchange()
                 rows[k, 0] = t
-                for reader, picks, cols in picks_by_reader.values():
-                    rows[k, cols] = reader.values[picks]
+                for values, picks, cols in recorders:
+                    rows[k, cols] = values[picks]
                 if k == n_steps:
                     break
                 for inst, do_step, component in do_steps:
