@@ -152,13 +152,14 @@ def _simulate_fmu(args) -> int:
     from harness.master import loop_metrics, paper_loop
 
     plant, controller = _fmus()
-    progress = None
-    if sys.stdout.isatty():
-        from tqdm import tqdm
+    from tqdm import tqdm
 
-        bar = tqdm(unit=" s", desc="co-simulation", bar_format="{desc}: {n:.1f} s simulated [{elapsed}]")
-        progress = lambda t: bar.update(1.0)  # noqa: E731  (called every 1000 steps)
-    run = paper_loop(plant, controller, args.payload, step=args.step, coupling=args.coupling, progress=progress)
+    # shown after 2 s of wall time, and only on a terminal
+    bar = tqdm(unit=" s", desc="co-simulation", bar_format="{desc}: {n:.1f} s simulated [{elapsed}]", delay=2.0,
+               disable=not sys.stdout.isatty())
+    with bar:
+        run = paper_loop(plant, controller, args.payload, step=args.step, coupling=args.coupling,
+                         progress=lambda t: bar.update(1000 * args.step))  # called every 1000 steps
     metrics = loop_metrics(run, args.payload)
     metrics["coupling"] = args.coupling
     if args.out:

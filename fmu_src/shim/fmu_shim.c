@@ -12,6 +12,27 @@
  *      max(real status, worst logged status). That lets a pythonfmu setter reject a value with fmi2Error.
  *   4. after an fmi2Fatal, refuses further calls and skips the real fmi2FreeInstance (pythonfmu double free).
  * RTLD_GLOBAL for libpython is what lets numpy / math extension modules resolve PyFloat_Type etc.
+ *
+ * Process teardown. pythonfmu 0.7.0 keeps the interpreter in a file-scope `std::shared_ptr<PyState> pyState`
+ * (PySlaveInstance.cpp) AND resets it from `__attribute__((destructor)) onLibraryUnload()` ->
+ * `finalizePythonInterpreter() { pyState = nullptr; }`. On exit() glibc first runs the __cxa_atexit entries
+ * (the shared_ptr's static destructor: drops the last reference, ~PyState -> Py_Finalize, operator delete of
+ * the 128-byte control block) and only then _dl_fini -> onLibraryUnload, whose `pyState = nullptr` releases the
+ * stale control-block pointer again: a use-after-free decrement of the freed chunk's use_count, i.e. of the
+ * malloc free-list `bk` pointer. The next free() that walks that bin aborts ("free(): corrupted unsorted
+ * chunks", seen in libgfortran's close_units). Whether it aborts depends only on heap state, so it showed up
+ * with the controller (scipy) and both FMUs, not the plant alone, with or without fmi2FreeInstance.
+ * The shim therefore
+ *   a. starts Python itself when the host has not (Py_InitializeEx(0) + PyEval_SaveThread, before pythonfmu
+ *      is loaded), so pythonfmu's PyState always finds an initialised interpreter and never owns/finalises it;
+ *   b. registers an atexit handler *after* loading the wrapper (atexit is LIFO, so it runs before the
+ *      wrapper's static destructor) that calls the wrapper's exported finalizePythonInterpreter() while the
+ *      shared_ptr is still alive; the later static destructor and onLibraryUnload then see an empty pointer;
+ *   c. in that handler, if (a) started Python, finalises it once (Py_FinalizeEx). The shim is linked with
+ *      -z nodelete, so this runs only at process exit, never when a host dlclose()s one FMU while another
+ *      still uses the interpreter.
+ * Inside a Python process (fmpy) Python is already initialised: (a) and (c) do nothing, (b) only drops the
+ * wrapper's PyState (which owns no interpreter) and never calls into Python.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -20,6 +41,7 @@
 #include <stdlib.h>
 #include <stdarg.h>
 #include <string.h>
+#include <wchar.h>
 #include "fmi2Functions.h"
 
 #ifndef LIBPYTHON_PATH
@@ -36,6 +58,57 @@ static void *g_real = NULL;
 static char g_err[2048] = "";
 static pthread_once_t g_once = PTHREAD_ONCE_INIT;
 
+/* libpython entry points, resolved at run time (the shim is not linked against libpython) */
+typedef int (*py_int_void)(void);
+typedef void *(*py_ptr_void)(void);
+static void *g_py_main_ts = NULL;      /* main thread state saved by PyEval_SaveThread; non-NULL: we own Python */
+static void (*g_real_finalize)(void) = NULL;   /* the wrapper's finalizePythonInterpreter() */
+
+static void *pysym(const char *name) { return dlsym(RTLD_DEFAULT, name); }
+
+static void shim_atexit(void) {
+    /* (b) reset pythonfmu's static shared_ptr<PyState> while it is still alive (see header) */
+    if (g_real_finalize) { g_real_finalize(); g_real_finalize = NULL; }
+    /* (c) finalise the interpreter this shim started, once */
+    if (g_py_main_ts) {
+        py_int_void is_init = (py_int_void)pysym("Py_IsInitialized");
+        void (*restore)(void *) = (void (*)(void *))pysym("PyEval_RestoreThread");
+        py_int_void fin = (py_int_void)pysym("Py_FinalizeEx");
+        void *ts = g_py_main_ts;
+        g_py_main_ts = NULL;
+        if (is_init && restore && fin && is_init()) {
+            fflush(NULL);
+            restore(ts);
+            fin();
+        }
+    }
+}
+
+/* (a) start the interpreter ourselves (if nobody has), the way pythonfmu's PyState would, minus signal handlers */
+static int start_python(void) {
+    py_int_void is_init = (py_int_void)pysym("Py_IsInitialized");
+    if (!is_init) {
+        snprintf(g_err, sizeof g_err, "fmu_shim: Py_IsInitialized not found after loading libpython");
+        return -1;
+    }
+    if (is_init()) return 0;               /* a Python process or a host that embeds Python: not ours */
+    void (*set_name)(const wchar_t *) = (void (*)(const wchar_t *))pysym("Py_SetProgramName");
+    void (*init_ex)(int) = (void (*)(int))pysym("Py_InitializeEx");
+    py_ptr_void save = (py_ptr_void)pysym("PyEval_SaveThread");
+    if (!init_ex || !save) {
+        snprintf(g_err, sizeof g_err, "fmu_shim: Py_InitializeEx/PyEval_SaveThread not found in libpython");
+        return -1;
+    }
+    if (set_name) set_name(L"./PythonFMU");   /* as pythonfmu does */
+    init_ex(0);                               /* 0: leave the host's signal handlers alone */
+    if (!is_init()) {
+        snprintf(g_err, sizeof g_err, "fmu_shim: Py_InitializeEx failed");
+        return -1;
+    }
+    g_py_main_ts = save();                    /* release the GIL: pythonfmu uses PyGILState_Ensure per call */
+    return 0;
+}
+
 static void load_all(void) {
     if (!dlsym(RTLD_DEFAULT, "Py_IsInitialized")) {
         const char *cands[3] = {getenv("FMU_LIBPYTHON"), LIBPYTHON_PATH, LIBPYTHON_SONAME};
@@ -46,7 +119,7 @@ static void load_all(void) {
             snprintf(g_err, sizeof g_err, "fmu_shim: cannot load libpython (%s): %s", LIBPYTHON_PATH, dlerror());
             return;
         }
-        /* We are about to be the ones who start Python (pythonfmu calls Py_Initialize). Without PYTHONHOME the
+        /* We are about to be the ones who start Python (start_python() below). Without PYTHONHOME the
          * embedded interpreter derives its prefix from "python3" on $PATH (e.g. /usr/bin/python3 -> Debian's
          * stdlib, mismatched with this libpython). Pin it to the building interpreter's base prefix. */
         if (!getenv("PYTHONHOME") && PYTHONHOME_DEFAULT[0]) setenv("PYTHONHOME", PYTHONHOME_DEFAULT, 0);
@@ -61,8 +134,15 @@ static void load_all(void) {
     size_t n = strlen(path);
     if (n > 3 && strcmp(path + n - 3, ".so") == 0) path[n - 3] = '\0';
     strncat(path, ".pythonfmu.so", sizeof path - strlen(path) - 1);
+    if (start_python() != 0) return;
     g_real = dlopen(path, RTLD_NOW | RTLD_LOCAL);
-    if (!g_real) snprintf(g_err, sizeof g_err, "fmu_shim: cannot load %s: %s", path, dlerror());
+    if (!g_real) {
+        snprintf(g_err, sizeof g_err, "fmu_shim: cannot load %s: %s", path, dlerror());
+        return;
+    }
+    /* after dlopen(g_real): LIFO, so this runs before the wrapper's static destructors */
+    g_real_finalize = (void (*)(void))dlsym(g_real, "finalizePythonInterpreter");
+    atexit(shim_atexit);
 }
 
 static void *sym(const char *name) {

@@ -8,7 +8,6 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <unistd.h>
 #include "fmi2Functions.h"
 
 typedef struct {
@@ -93,11 +92,8 @@ int main(int argc, char **argv) {
     }
     CHECK(P.getR(P.c, p_q, 6, y)); CHECK(P.getR(P.c, p_tip, 2, tip));
     printf("FINAL %.17g %.17g %.17g %.17g %.17g\n", y[0], y[1], y[2], tip[0], tip[1]);
-    for (int k = 0; k < 2; k++) { CHECK(all[k]->term(all[k]->c)); if (!getenv("HOST_FREE")) continue; all[k]->free_(all[k]->c); }
+    for (int k = 0; k < 2; k++) { CHECK(all[k]->term(all[k]->c)); all[k]->free_(all[k]->c); }
     printf("OK %d steps\n", steps);
     fflush(stdout);
-    /* pythonfmu 0.7.0 corrupts the heap during process teardown with two instances in a C host
-       ("free(): corrupted unsorted chunks" after all results): leave without running destructors. */
-    if (!getenv("HOST_FREE")) _exit(0);
     return 0;
 }
