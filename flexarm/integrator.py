@@ -218,12 +218,18 @@ def _newton_step(q, v, acc, acc_alpha, f, h, coef, tol, max_iter, damping, stiff
 
 
 @numba.njit(cache=True)
-def _generalized_alpha(q, v, acc, acc_alpha, f, span, max_step, error_tol, coef, tol, max_iter, damping,
+def _generalized_alpha(q, v, acc, acc_alpha, f, restart, span, max_step, error_tol, coef, tol, max_iter, damping,
                        stiffness, lengths, mass, first_moment, j0, sbar, sxb, mff, gravity, motor):
     """Integrate over span in place with steps <= max_step, halving a step whose local error estimate
     (Zienkiewicz-Xie: (beta - 1/6) h^2 |a_{n+1} - a_n|) exceeds error_tol or whose Newton solve fails.
+    ``restart``: f is a new torque, so first restart a and a^ consistently (module docstring).
     Returns 0 on success, 1 if Newton stalled, 2 if non-finite, 3 if the step fell below max_step / 2^20.
     """
+    if restart:
+        a_start = _acceleration(q, v, f, damping, stiffness, lengths, mass, first_moment, j0, sbar, sxb, mff,
+                                gravity, motor)
+        acc_alpha += a_start - acc
+        acc[:] = a_start
     alpha_m, alpha_f, beta, gamma = coef[0], coef[1], coef[2], coef[3]
     ndof = q.shape[0]
     M = np.empty((ndof, ndof))
@@ -296,14 +302,11 @@ def advance(model: Model, state: PlantState, tau, h: float,
     h = float(h)
     f = _generalized_force(model, tau)
     new = state.copy()
-    if not np.array_equal(new.tau, f[: model.n_links]):
-        # Torque jump: restart the acceleration consistently (see module docstring).
-        acc = _acceleration(new.q, new.qd, f, model.damping, model.stiffness, *_kernel_data(model))
-        new.qdd_alpha += acc - new.qdd
-        new.qdd = acc
+    restart = new.tau.tolist() != f[: model.n_links].tolist()  # torque jump: restart a, a^ (module docstring)
+    if restart:
         new.tau = f[: model.n_links].copy()
     try:
-        status = _generalized_alpha(new.q, new.qd, new.qdd, new.qdd_alpha, f, h, settings.max_step,
+        status = _generalized_alpha(new.q, new.qd, new.qdd, new.qdd_alpha, f, restart, h, settings.max_step,
                                     settings.error_tol, settings.coefficients(), settings.newton_tol,
                                     settings.max_iterations, model.damping, model.stiffness, *_kernel_data(model))
     except np.linalg.LinAlgError:  # the full-Newton fallback met a singular Jacobian

@@ -263,24 +263,18 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
                               slice(cols[0], cols[-1] + 1) if consecutive(cols) else np.array(cols)))
         rows = np.empty((n_steps + 1, len(columns) + 1))
 
-        def seidel():  # each component's outputs reach their targets before the next one is read
-            for inst in order:
-                if inst.name in readers:
-                    readers[inst.name].read()
-                    for writer in writers[inst.name]:
-                        writer.write()
-
-        def jacobi():  # every output read before any input is set
-            for reader in readers.values():
-                reader.read()
-            for inst in order:
-                for writer in writers[inst.name]:
-                    writer.write()
-
+        # the exchange as a flat list of calls
+        seidel = []  # each component's outputs reach their targets before the next one is read
+        for inst in order:
+            if inst.name in readers:
+                seidel += [readers[inst.name].read] + [writer.write for writer in writers[inst.name]]
+        jacobi = ([reader.read for reader in readers.values()]  # every output read before any input is set
+                  + [writer.write for inst in order for writer in writers[inst.name]])
         exchange = jacobi if coupling == "jacobi" else seidel
         message, completed, kept = "completed", True, n_steps + 1
         try:
-            seidel()  # consistent initial inputs (initialization mode), whatever the coupling
+            for call in seidel:  # consistent initial inputs (initialization mode), whatever the coupling
+                call()
             for instance in order:
                 instance.slave.exitInitializationMode()
         except (_FmiCallFailed, FMICallException) as exc:
@@ -291,7 +285,8 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
         try:
             for k in range(n_steps + 1):
                 t = start_time + k * step
-                exchange()
+                for call in exchange:
+                    call()
                 rows[k, 0] = t
                 for values, picks, cols in recorders:
                     rows[k, cols] = values[picks]
