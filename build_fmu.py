@@ -1,7 +1,7 @@
 """Build the plant and controller FMUs (FMI 2.0 co-simulation, pythonfmu 0.7.0).
 
 Usage: python build_fmu.py [--out DIR] [--duration T] [--elements N] [--payload KG]
-writes DIR/FlexArmPlant.fmu and DIR/RobustController.fmu (default dist/).
+writes DIR/FlexArmPlant.fmu, DIR/RobustController.fmu and DIR/FlexArmLoop.ssp (default dist/).
 
 What a build does, per FMU:
 1. stage the slave script, flexarm and fmi_glue under names unique per FMU and per source version
@@ -424,6 +424,10 @@ def main(argv=None) -> int:
     for role in ("plant", "controller"):
         r = res[role]
         print(f"{r['path']}  guid {r['guid']}  vendored {r['package']}  ({r['seconds']:.1f} s)")
+    from harness.ssp import write_ssp
+
+    ssp = write_ssp(res["plant"]["path"], res["controller"]["path"], Path(args.out) / "FlexArmLoop.ssp")
+    print(f"{ssp}  (both FMUs, their connections and parameter values)")
     print(f"trajectory {res['trajectory']}; total {res['seconds']:.1f} s")
     return 0
 

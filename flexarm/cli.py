@@ -254,11 +254,17 @@ def cmd_demo(args) -> int:
         write_csv(str(out / f"fmu_result_{payload:g}kg.csv"), run.result)
         plot_closed_loop(_LoopView(run.result), out / "plots", f"fmu_{payload:g}kg")
         rows.append({**loop_metrics(run, payload), "variant": "robust, FMUs (fmpy master)"})
+    from harness.ssp import write_ssp
+
+    ssp = write_ssp(plant, controller, out / "FlexArmLoop.ssp")
     (out / "results.json").write_text(json.dumps(rows, indent=1))
-    table = results_table(rows)
+    table = results_table(rows) + (
+        f"\n\nIn-process rows: the trajectory window [{trajectory.t_start:g}, {trajectory.t_end:g}] s plus "
+        f"{args.rest:g} s of held final reference; FMU rows: the FMUs' DefaultExperiment window (the trajectory "
+        f"window), Gauss-Seidel, h = 1 ms. Payload unknown to the controller.")
     (out / "results.md").write_text(table + "\n")
     print(table)
-    print(f"trajectory, results (results.md, results.json) and plots written to {out}/")
+    print(f"FMUs, {Path(ssp).name}, trajectory, results (results.md, results.json) and plots written to {out}/")
     return 0
 
 

@@ -116,3 +116,19 @@ def test_guid_reproducible_and_content_derived(built_fmus, tmp_path):
     longer = H.build(tmp_path / "duration", duration=13.0, which=("plant", "controller"))
     for role in ("plant", "controller"):
         assert longer[role]["guid"] != built_fmus[role]["guid"]
+
+
+def test_build_command_writes_both_fmus_and_the_ssp(built_fmus, tmp_path, capsys):
+    import build_fmu
+    assert build_fmu.main(["--out", str(tmp_path)]) == 0
+    printed = capsys.readouterr().out
+    for name in ("FlexArmPlant.fmu", "RobustController.fmu", "FlexArmLoop.ssp"):
+        assert (tmp_path / name).is_file() and str(tmp_path / name) in printed
+    with zipfile.ZipFile(tmp_path / "FlexArmLoop.ssp") as z:
+        names = set(z.namelist())
+        ssd = ET.fromstring(z.read("SystemStructure.ssd"))
+    assert {"resources/FlexArmPlant.fmu", "resources/RobustController.fmu"} <= names
+    components = {c.get("name") for c in ssd.iter() if c.tag.endswith("}Component")}
+    assert components == {"plant", "controller"}
+    # the same sources give the same FMUs as the session build (content GUID)
+    assert _md(tmp_path / "FlexArmPlant.fmu")[0].get("guid") == _md(built_fmus["plant"]["path"])[0].get("guid")
