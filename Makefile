@@ -19,6 +19,9 @@ test: $(VENV)/.installed
 
 bench: $(VENV)/.installed
 	$(VENV)/bin/flexarm bench
+	$(VENV)/bin/flexarm bench --stage1
+	$(VENV)/bin/flexarm bench --fmu
+	$(VENV)/bin/flexarm bench --batch 16
 
 clean:
 	rm -rf $(VENV) dist build *.egg-info

@@ -283,6 +283,14 @@ def results_table(rows) -> str:
 def cmd_bench(args) -> int:
     from .bench import benchmark, format_benchmark, stage1_benchmark
 
+    if args.batch:
+        from harness.batch import batch_benchmark
+
+        result = batch_benchmark(*_fmus(), n_runs=args.batch)
+        print(json.dumps(result) if args.json else
+              f"{result['n_runs']} co-simulations through the FMUs on Dask: 1 worker {result['wall_s'][1]:.1f} s, "
+              f"2 workers {result['wall_s'][2]:.1f} s, speed-up {result['ratio']:.2f}")
+        return 0
     if args.fmu:
         from harness.bench import format_loop_benchmark, loop_benchmark
 
@@ -342,6 +350,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="dynamics and integrator benchmark (medians)")
     bench.add_argument("--repeats", type=int, default=7)
     bench.add_argument("--stage1", action="store_true", help="time the stage-1 trajectory per mesh instead")
+    bench.add_argument("--batch", type=int, metavar="N", default=0, help="time N batch runs through the FMUs on "
+                       "1 and on 2 Dask workers instead")
     bench.add_argument("--fmu", action="store_true", help="time the closed loop through the built FMUs "
                        "(dist/) and split it into FMI overhead, physics and control")
     bench.add_argument("--json", action="store_true")
