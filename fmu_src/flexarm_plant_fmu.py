@@ -14,7 +14,6 @@ import math  # noqa: E402
 
 import numpy as np  # noqa: E402
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String  # noqa: E402,F401
-from pythonfmu.default_experiment import DefaultExperiment  # noqa: E402
 
 import flexarm  # noqa: E402  (rewritten at build time)
 from flexarm.integrator import IntegratorError, IntegratorSettings, PlantState, advance, initial_state  # noqa: E402
@@ -26,13 +25,10 @@ _FIXED = Fmi2Variability.fixed
 _N = 3
 
 
-class FlexArmPlant(glue.BulkReals, Fmi2Slave):
-    author = "flexarm-fmu"
+class FlexArmPlant(glue.FlexarmSlave, Fmi2Slave):
     description = ("Planar 3-link flexible arm (Euler-Bernoulli FEM, paper Table 1, geared joint motors); "
                    "inputs joint torques, outputs joint states and the exact FEM tip")
-    default_experiment = DefaultExperiment(start_time=BUILD_CONFIG.get("start_time", 0.0),
-                                           stop_time=BUILD_CONFIG.get("stop_time", 1.0),
-                                           step_size=BUILD_CONFIG.get("step_size", 1e-3))
+    default_experiment = glue.default_experiment(BUILD_CONFIG)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -80,34 +76,34 @@ class FlexArmPlant(glue.BulkReals, Fmi2Slave):
         reg(self, String, "flexarm_version", _O, description="version of the vendored flexarm package",
             getter=lambda: self.flexarm_version)
         reg(self, Real, "payload_mass", _P, unit="kg", description="tip point mass", variability=_FIXED,
-            getter=lambda: self.payload_mass, setter=lambda v: self._set_scalar("payload_mass", v, ">=0", "kg"))
+            getter=lambda: self.payload_mass, setter=lambda v: self.set_scalar("payload_mass", v, ">=0", "kg"))
         reg(self, Integer, "n_elements", _P, description="Hermite beam elements per link (>= 1)", variability=_FIXED,
             getter=lambda: self.n_elements, setter=self._set_n_elements)
         reg(self, Real, "damping_ratio", _P, unit="1", description="structural damping ratio of the first "
             "clamped-free mode of each link, in [0, 1)", variability=_FIXED,
-            getter=lambda: self.damping_ratio, setter=lambda v: self._set_scalar("damping_ratio", v, "[0,1)", "1"))
+            getter=lambda: self.damping_ratio, setter=lambda v: self.set_scalar("damping_ratio", v, "[0,1)", "1"))
         for i in range(_N):
             reg(self, Real, f"q0[{i + 1}]", _P, unit="rad", description=f"initial joint angle {i + 1} (at rest)",
                 variability=_FIXED, getter=lambda i=i: self.q0[i],
-                setter=lambda v, i=i: self._set_item("q0", i, v, "finite", "rad"))
+                setter=lambda v, i=i: self.set_item("q0", i, v, "finite", "rad"))
         for i in range(_N):
             reg(self, Real, f"length[{i + 1}]", _P, unit="m", description=f"length of link {i + 1} (Table 1)",
                 variability=_FIXED, getter=lambda i=i: self.length[i],
-                setter=lambda v, i=i: self._set_item("length", i, v, ">0", "m"))
+                setter=lambda v, i=i: self.set_item("length", i, v, ">0", "m"))
         for i in range(_N):
             reg(self, Real, f"area[{i + 1}]", _P, unit="m2", description=f"cross-section area of link {i + 1} "
                 "(Table 1; solid circular section)", variability=_FIXED, getter=lambda i=i: self.area[i],
-                setter=lambda v, i=i: self._set_item("area", i, v, ">0", "m2"))
+                setter=lambda v, i=i: self.set_item("area", i, v, ">0", "m2"))
         reg(self, Real, "youngs_modulus", _P, unit="Pa", description="Young's modulus of all links (Table 1)",
             variability=_FIXED, getter=lambda: self.youngs_modulus,
-            setter=lambda v: self._set_scalar("youngs_modulus", v, ">0", "Pa"))
+            setter=lambda v: self.set_scalar("youngs_modulus", v, ">0", "Pa"))
         reg(self, Real, "density", _P, unit="kg/m3", description="mass density of all links (Table 1)",
             variability=_FIXED, getter=lambda: self.density,
-            setter=lambda v: self._set_scalar("density", v, ">0", "kg/m3"))
+            setter=lambda v: self.set_scalar("density", v, ">0", "kg/m3"))
         for i in range(_N):
             reg(self, Real, f"motor_inertia[{i + 1}]", _P, unit="kg.m2", description=f"reflected geared-motor "
                 f"inertia of joint {i + 1}", variability=_FIXED, getter=lambda i=i: self.motor_inertia[i],
-                setter=lambda v, i=i: self._set_item("motor_inertia", i, v, ">=0", "kg.m2"))
+                setter=lambda v, i=i: self.set_item("motor_inertia", i, v, ">=0", "kg.m2"))
         self.bind_slots(outputs={name: slot for slot, name in enumerate(self.OUTPUTS)},
                         inputs={f"tau[{i + 1}]": i for i in range(_N)})
 
@@ -124,33 +120,10 @@ class FlexArmPlant(glue.BulkReals, Fmi2Slave):
         pass
 
     # ------------------------------------------------------------------------------------ setters
-    @staticmethod
-    def _valid(v, rule):
-        if not glue.is_finite_number(v):
-            return False
-        return {">0": v > 0.0, ">=0": v >= 0.0, "finite": True, "[0,1)": 0.0 <= v < 1.0}[rule]
+    REJECTED_CONSEQUENCE = "doStep will fail until a valid value is set"
 
-    _RULE_TEXT = {">0": "a positive finite number", ">=0": "a finite number >= 0", "finite": "a finite number",
-                  "[0,1)": "a finite number in [0, 1)"}
-
-    def _reject(self, name, v, rule, unit, old):
-        msg = (f"{name} = {v!r} {unit} rejected: must be {self._RULE_TEXT[rule]} (keeping {old!r}; "
-               f"doStep will fail until a valid value is set)")
-        self._rejected[name] = msg
-        self.rep.error(msg)
-
-    def _set_scalar(self, name, v, rule, unit):
-        if not self._valid(v, rule):
-            return self._reject(name, v, rule, unit, getattr(self, name))
-        self._rejected.pop(name, None)
-        setattr(self, name, float(v))
-
-    def _set_item(self, name, i, v, rule, unit):
-        label = f"{name}[{i + 1}]"
-        if not self._valid(v, rule):
-            return self._reject(label, v, rule, unit, getattr(self, name)[i])
-        self._rejected.pop(label, None)
-        getattr(self, name)[i] = float(v)
+    def _parameters_changed(self):
+        pass  # the model is (re)built from the parameters at initialisation
 
     def _set_n_elements(self, v):
         if isinstance(v, bool) or int(v) != v or v < 1:
@@ -279,11 +252,3 @@ class FlexArmPlant(glue.BulkReals, Fmi2Slave):
             self._state = None
             self._init_error = f"setFMUstate failed: {type(exc).__name__}: {exc}"
             self.rep.error(self._init_error)
-
-    @staticmethod
-    def _fmu_state_to_bytes(state):
-        return glue.state_to_bytes(state)
-
-    @staticmethod
-    def _fmu_state_from_bytes(data):
-        return glue.state_from_bytes(data)

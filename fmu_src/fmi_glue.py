@@ -8,6 +8,8 @@ Standard library only at import time: it runs before numpy is importable under a
   (mtime, size). Unzipping gives the vendored sources a new mtime; setting it back to the build-time value
   lets numba reuse the kernels compiled at build time instead of compiling them again (~12 s).
 * ``BulkReals``: outputs and inputs held in arrays, read and written in bulk.
+* ``CheckedParameters``: parameter setters that refuse bad values and remember why.
+* ``FlexarmSlave``: both mixins, the author and the FMU-state serialisers the two slaves share.
 * ``register``: variable registration with a unit. The unit is written as ``[unit]`` at the end of the
   description; the build's model-description post-processing turns it into ``unit=`` + UnitDefinitions.
 * ``Reporter``: error reporting that never raises (an exception escaping a slave call is fmi2Fatal).
@@ -127,6 +129,61 @@ class BulkReals:
         for slot, value in zip(slots, values):
             target[slot] = value
         self._inputs_changed()
+
+
+class CheckedParameters:
+    """Mixin: parameter setters that refuse a bad value (fmi2Error from the setter, a log message naming
+    the variable and the value) and keep the old one. The refusal is remembered in ``self._rejected``
+    {label: message} until a valid value is set, so the slave can fail later calls with the reason.
+
+    The slave defines ``REJECTED_CONSEQUENCE`` (what happens until then) and ``_parameters_changed()``."""
+
+    RULES = {">0": ("a positive finite number", lambda v: v > 0.0),
+             ">=0": ("a finite number >= 0", lambda v: v >= 0.0),
+             "finite": ("a finite number", lambda v: True),
+             "[0,1)": ("a finite number in [0, 1)", lambda v: 0.0 <= v < 1.0)}
+
+    def _checked(self, label, v, rule, unit, old) -> bool:
+        text, ok = self.RULES[rule]
+        if is_finite_number(v) and ok(v):
+            self._rejected.pop(label, None)
+            return True
+        msg = f"{label} = {v!r} {unit} rejected: must be {text} (keeping {old!r}; {self.REJECTED_CONSEQUENCE})"
+        self._rejected[label] = msg
+        self.rep.error(msg)
+        return False
+
+    def set_scalar(self, name, v, rule, unit):
+        if self._checked(name, v, rule, unit, getattr(self, name)):
+            setattr(self, name, float(v))
+        self._parameters_changed()
+
+    def set_item(self, name, i, v, rule, unit):
+        if self._checked(f"{name}[{i + 1}]", v, rule, unit, getattr(self, name)[i]):
+            getattr(self, name)[i] = float(v)
+        self._parameters_changed()
+
+
+class FlexarmSlave(BulkReals, CheckedParameters):
+    """What both flexarm slaves share besides pythonfmu's Fmi2Slave (listed after this in their bases)."""
+
+    author = "flexarm-fmu"
+
+    @staticmethod
+    def _fmu_state_to_bytes(state):
+        return state_to_bytes(state)
+
+    @staticmethod
+    def _fmu_state_from_bytes(data):
+        return state_from_bytes(data)
+
+
+def default_experiment(config: dict):
+    """The DefaultExperiment the build wrote into the slave's BUILD_CONFIG (window and step)."""
+    from pythonfmu.default_experiment import DefaultExperiment
+
+    return DefaultExperiment(start_time=config.get("start_time", 0.0), stop_time=config.get("stop_time", 1.0),
+                             step_size=config.get("step_size", 1e-3))
 
 
 def is_finite_number(value) -> bool:

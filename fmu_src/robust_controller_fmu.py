@@ -18,7 +18,6 @@ import math  # noqa: E402
 
 import numpy as np  # noqa: E402
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String  # noqa: E402
-from pythonfmu.default_experiment import DefaultExperiment  # noqa: E402
 
 import flexarm  # noqa: E402  (rewritten at build time)
 from flexarm.control import ControllerSettings, TrajectoryInterpolator, control_terms  # noqa: E402
@@ -29,16 +28,12 @@ from flexarm.trajectory import TrajectoryFileError, load_trajectory  # noqa: E40
 _P, _O, _I = Fmi2Causality.parameter, Fmi2Causality.output, Fmi2Causality.input
 _FIXED, _TUNABLE = Fmi2Variability.fixed, Fmi2Variability.tunable
 _N = 3
-_GAIN_NOTE = "; tau is NaN until a valid value is set"
 
 
-class RobustController(glue.BulkReals, Fmi2Slave):
-    author = "flexarm-fmu"
+class RobustController(glue.FlexarmSlave, Fmi2Slave):
     description = ("Robust control law (Eq. 8) with the stable-inversion feedforward (Eq. 7) of the paper's "
                    "circle; tau is direct feedthrough of q, dq")
-    default_experiment = DefaultExperiment(start_time=BUILD_CONFIG.get("start_time", 0.0),
-                                           stop_time=BUILD_CONFIG.get("stop_time", 1.0),
-                                           step_size=BUILD_CONFIG.get("step_size", 1e-3))
+    default_experiment = glue.default_experiment(BUILD_CONFIG)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -83,10 +78,10 @@ class RobustController(glue.BulkReals, Fmi2Slave):
             getter=lambda: self.flexarm_version)
         reg(self, Real, "Kp", _P, unit="1/s2", description="position gain (Eq. 8, paper Eq. 30)",
             variability=_TUNABLE, getter=lambda: self.Kp,
-            setter=lambda v: self._set_finite("Kp", v, "1/s2", True, _GAIN_NOTE))
+            setter=lambda v: self.set_scalar("Kp", v, ">=0", "1/s2"))
         reg(self, Real, "Kv", _P, unit="1/s", description="velocity gain (Eq. 8, paper Eq. 30)",
             variability=_TUNABLE, getter=lambda: self.Kv,
-            setter=lambda v: self._set_finite("Kv", v, "1/s", True, _GAIN_NOTE))
+            setter=lambda v: self.set_scalar("Kv", v, ">=0", "1/s"))
         reg(self, Boolean, "feedforward", _P, description="include the feedforward terms of Eq. 8",
             variability=_TUNABLE, getter=lambda: self.feedforward,
             setter=lambda v: self._set_switch("feedforward", v))
@@ -94,11 +89,11 @@ class RobustController(glue.BulkReals, Fmi2Slave):
             variability=_TUNABLE, getter=lambda: self.feedback, setter=lambda v: self._set_switch("feedback", v))
         reg(self, Real, "time_offset", _P, unit="s", description="added to the simulation time to read the "
             "trajectory", variability=_FIXED, getter=lambda: self.time_offset,
-            setter=lambda v: self._set_finite("time_offset", v, "s", nonneg=False))
+            setter=lambda v: self.set_scalar("time_offset", v, "finite", "s"))
         reg(self, Real, "feedforward_lead", _P, unit="s", description="feedforward read ahead of the sampling "
             "instant (default half the DefaultExperiment step, as flexarm.simulate)", variability=_FIXED,
             getter=lambda: self.feedforward_lead,
-            setter=lambda v: self._set_finite("feedforward_lead", v, "s", nonneg=True))
+            setter=lambda v: self.set_scalar("feedforward_lead", v, ">=0", "s"))
         self.bind_slots(outputs={name: slot for slot, name in enumerate(self.OUTPUTS)},
                         inputs={name: slot for slot, name in enumerate(self.INPUTS)})
 
@@ -118,17 +113,12 @@ class RobustController(glue.BulkReals, Fmi2Slave):
 
     def _set_switch(self, name, v):
         setattr(self, name, bool(v))
-        self._settings = self._outputs = None
+        self._parameters_changed()
 
-    def _set_finite(self, name, v, unit, nonneg, consequence=""):
+    REJECTED_CONSEQUENCE = "the outputs are NaN and doStep fails until a valid value is set"
+
+    def _parameters_changed(self):
         self._settings = self._outputs = None
-        if not (glue.is_finite_number(v) and (v >= 0.0 or not nonneg)):
-            msg = (f"{name} = {v!r} {unit} rejected: must be a finite number{' >= 0' if nonneg else ''} "
-                   f"(keeping {getattr(self, name)!r}{consequence})")
-            self._rejected[name] = msg
-            return self.rep.error(msg)
-        self._rejected.pop(name, None)
-        setattr(self, name, float(v))
 
     # ------------------------------------------------------------------------------------ law
     def _error_once(self, msg):
@@ -238,12 +228,4 @@ class RobustController(glue.BulkReals, Fmi2Slave):
         self._rejected = dict(state["rejected"])
         for k in self._SCALARS:
             setattr(self, k, state[k])
-        self._settings = self._outputs = None
-
-    @staticmethod
-    def _fmu_state_to_bytes(state):
-        return glue.state_to_bytes(state)
-
-    @staticmethod
-    def _fmu_state_from_bytes(data):
-        return glue.state_from_bytes(data)
+        self._parameters_changed()
