@@ -179,12 +179,9 @@ class TrajectoryInterpolator:
     """
 
     def __init__(self, trajectory: Trajectory):
-        times = np.asarray(trajectory.times, float)
-        if times.ndim != 1 or times.size < 2:
+        if np.ndim(trajectory.times) != 1 or len(trajectory.times) < 2:
             raise ValueError("trajectory needs at least two samples")
-        step = float(times[-1] - times[0]) / (times.size - 1)
-        if not (step > 0 and np.max(np.abs(times - times[0] - step * np.arange(times.size))) <= 1e-9 * step):
-            raise ValueError("trajectory times must be a uniform, increasing grid")
+        trajectory.check_time_grid()  # the row blend relies on it
         self.trajectory = trajectory
         self.t_start = float(trajectory.t_start)
         self.step = float(trajectory.step)

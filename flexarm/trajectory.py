@@ -218,6 +218,13 @@ class Trajectory:
                 label = ", ".join(map(str, index))
                 raise TrajectoryFileError(f"field {name} is not finite: {name}[{label}] = {float(value[index])!r} "
                                           f"(first non-finite entry)")
+        self.check_time_grid()
+
+    def check_time_grid(self) -> None:
+        """Raise :class:`TrajectoryFileError` unless times is strictly increasing and uniform (within
+        GRID_TOLERANCE of the step), which ``sample_index`` relies on."""
+        times = np.asarray(self.times, float)
+        N = len(times)
         steps = np.diff(times)
         if not np.all(steps > 0.0):
             k = int(np.argmin(steps > 0.0)) + 1
