@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -145,12 +146,39 @@ class _LoopView:
         self.tip_error = np.linalg.norm(self.tip - self.tip_desired, axis=1)
 
 
-def _simulate_fmu(args) -> int:
-    from pathlib import Path
+def _start_values(args) -> dict:
+    """{"plant": {...}, "controller": {...}} from --scenario FILE (JSON: those two keys, and optionally "step"
+    and "coupling") and then --set COMPONENT.VARIABLE=VALUE (later wins); the FMUs check the names."""
+    starts = {"plant": {}, "controller": {}}
+    if args.scenario:
+        try:
+            data = json.loads(Path(args.scenario).read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"scenario file {args.scenario}: {exc}") from exc
+        unknown = set(data) - {"plant", "controller", "step", "coupling"}
+        if not isinstance(data, dict) or unknown:
+            raise ValueError(f"scenario file {args.scenario}: expected an object with keys plant, controller, step, "
+                             f"coupling; got {sorted(unknown) if isinstance(data, dict) else type(data).__name__}")
+        for component in ("plant", "controller"):
+            starts[component].update(data.get(component, {}))
+        starts.update({k: data[k] for k in ("step", "coupling") if k in data})
+    for item in args.set:
+        name, sep, value = item.partition("=")
+        component, dot, variable = name.partition(".")
+        if not (sep and dot and variable) or component not in ("plant", "controller"):
+            raise ValueError(f"--set {item!r}: expected plant.VARIABLE=VALUE or controller.VARIABLE=VALUE")
+        starts[component][variable] = value
+    return starts
 
+
+def _simulate_fmu(args) -> int:
     from fmpy.util import write_csv
     from harness.master import loop_metrics, paper_loop
 
+    starts = _start_values(args)
+    payload = float(starts["plant"].get("payload_mass", args.payload))
+    step = float(starts.pop("step", args.step))
+    coupling = starts.pop("coupling", args.coupling)
     plant, controller = _fmus()
     from tqdm import tqdm
 
@@ -158,14 +186,15 @@ def _simulate_fmu(args) -> int:
     bar = tqdm(unit=" s", desc="co-simulation", bar_format="{desc}: {n:.1f} s simulated [{elapsed}]", delay=2.0,
                disable=not sys.stdout.isatty())
     with bar:
-        run = paper_loop(plant, controller, args.payload, step=args.step, coupling=args.coupling,
-                         progress=lambda t: bar.update(1000 * args.step))  # called every 1000 steps
-    metrics = loop_metrics(run, args.payload)
-    metrics["coupling"] = args.coupling
+        run = paper_loop(plant, controller, payload, step=step, coupling=coupling, plant_start=starts["plant"],
+                         controller_start=starts["controller"],
+                         progress=lambda t: bar.update(1000 * step))  # called every 1000 steps
+    metrics = loop_metrics(run, payload)
+    metrics.update(coupling=coupling, step_s=step, start_values=starts)
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        tag = f"{args.coupling}_{args.payload:g}kg"
+        tag = f"{coupling}_{payload:g}kg"
         write_csv(str(out / f"result_{tag}.csv"), run.result)
         (out / f"metrics_{tag}.json").write_text(json.dumps(metrics, indent=1))
         metrics["files"] = [str(out / f"result_{tag}.csv"), str(out / f"metrics_{tag}.json")]
@@ -173,13 +202,13 @@ def _simulate_fmu(args) -> int:
         from .plots import plot_closed_loop
 
         metrics["plots"] = [str(p) for p in plot_closed_loop(_LoopView(run.result), args.plot,
-                                                              f"fmu_{args.coupling}_{args.payload:g}kg")]
+                                                              f"fmu_{coupling}_{payload:g}kg")]
     if not run.completed:
         print(f"flexarm simulate: error: {run.message}", file=sys.stderr)
     if args.json:
         print(json.dumps(metrics))
     else:
-        print(f"FMU co-simulation ({args.coupling}, h = {args.step:g} s), payload {args.payload:g} kg: "
+        print(f"FMU co-simulation ({coupling}, h = {step:g} s), payload {payload:g} kg: "
               f"tip error max {metrics['tip_error_max_m'] * 1e3:.4g} mm, rms {metrics['tip_error_rms_m'] * 1e3:.4g} "
               f"mm; joint error max " + ", ".join(f"{e:.3g}" for e in metrics["joint_error_max_rad"])
               + f" rad; {metrics['rtf']:.1f}x real time")
@@ -227,8 +256,6 @@ def cmd_regress(args) -> int:
 def cmd_demo(args) -> int:
     """The main job: stage 1, every variant with and without the payload in process, then the FMUs built and
     the paper scenario run through them with the fmpy master; results table, plots and FMUs in ``--out``."""
-    from pathlib import Path
-
     from .plots import plot_closed_loop, plot_trajectory
     from .simulate import VARIANTS, run_variant
     from .trajectory import save_trajectory
@@ -369,6 +396,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--elements", type=int, default=2, help="Hermite elements per link (default 2)")
     sim.add_argument("--rest", type=float, default=8.0, help="s of held final reference after the trajectory")
     sim.add_argument("--plot", metavar="DIR", help="write the error plots and the tip path as PNG into DIR")
+    sim.add_argument("--set", action="append", default=[], metavar="COMPONENT.VARIABLE=VALUE",
+                     help="engine fmu: a start value or parameter of the plant or the controller (repeatable), "
+                          "e.g. plant.damping_ratio=0.02 controller.Kp=100")
+    sim.add_argument("--scenario", metavar="FILE", help="engine fmu: JSON {\"plant\": {...}, \"controller\": {...}, "
+                     "\"step\": s, \"coupling\": ...} of start values and parameters (--set overrides it)")
     sim.add_argument("--json", action="store_true")
     sim.set_defaults(func=cmd_simulate)
 

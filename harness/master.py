@@ -101,6 +101,24 @@ class LoopResult:
         return float(self.result["time"][-1]) if self.result.size else math.nan
 
 
+def _typed(value, kind: str):
+    """A start value (a number, bool or the text of one, e.g. from the command line) as the FMI type, or
+    None if it is not one."""
+    if kind == "String":
+        return str(value)
+    if kind == "Boolean":
+        if isinstance(value, str):
+            return {"true": True, "1": True, "false": False, "0": False}.get(value.strip().lower())
+        return bool(value) if isinstance(value, (bool, int)) else None
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        return None
+    if kind == "Integer":
+        return int(number) if number.is_integer() else None
+    return number
+
+
 class _Instance:
     def __init__(self, component: Component, start_time: float, stop_time: float):
         self.name = component.name
@@ -115,6 +133,9 @@ class _Instance:
             self.slave.setupExperiment(startTime=start_time, stopTime=stop_time)
             self._apply_start_values(component.start_values)
             self.slave.enterInitializationMode()
+        except ValueError:
+            self.slave.freeInstance()
+            raise
         except FMICallException as exc:
             self.slave.freeInstance()  # not fatal: the instance is still valid and must not leak
             said = "; ".join(m for _, status, _, m in fmi_log().messages[seen:] if status >= 2)
@@ -130,15 +151,12 @@ class _Instance:
             variable = self.variables.get(name)
             if variable is None:
                 raise ValueError(f"{self.name} has no variable {name!r}")
-            kind = variable.type
-            if kind == "Real":
-                self.slave.setReal([variable.valueReference], [float(value)])
-            elif kind == "Integer":
-                self.slave.setInteger([variable.valueReference], [int(value)])
-            elif kind == "Boolean":
-                self.slave.setBoolean([variable.valueReference], [bool(value)])
-            else:
-                self.slave.setString([variable.valueReference], [str(value)])
+            kind, vr = variable.type, [variable.valueReference]
+            typed = _typed(value, kind)
+            if typed is None:
+                raise ValueError(f"{self.name}.{name} = {value!r} is not a valid {kind} value")
+            {"Real": self.slave.setReal, "Integer": self.slave.setInteger, "Boolean": self.slave.setBoolean,
+             "String": self.slave.setString}[kind](vr, [typed])
 
     def free(self):
         try:

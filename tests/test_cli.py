@@ -54,3 +54,28 @@ def test_fmu_engine_writes_fmpy_results_and_metrics(tmp_path, capsys):
     assert result["time"][-1] == 12.5 and "plant.tip_x" in result.dtype.names
     assert json.loads((tmp_path / "metrics_gauss-seidel_5kg.json").read_text())["completed"] is True
     assert 0.04 < metrics["tip_error_max_m"] < 0.06  # the unmodelled payload's deflection (in process: 50.9 mm)
+
+
+def test_fmu_engine_takes_start_values_from_a_scenario_file_and_the_command_line(tmp_path, capsys):
+    scenario = tmp_path / "scenario.json"
+    scenario.write_text(json.dumps({"plant": {"payload_mass": 2.0}, "controller": {"feedback": True}}))
+    assert main(["simulate", "--scenario", str(scenario), "--set", "controller.feedback=false", "--json"]) == 0
+    metrics = json.loads(capsys.readouterr().out)
+    assert metrics["completed"] and metrics["payload_kg"] == 2.0
+    assert metrics["start_values"] == {"plant": {"payload_mass": 2.0}, "controller": {"feedback": "false"}}
+    assert metrics["tip_error_max_m"] > 1e-2  # feedforward alone with an unmodelled 2 kg payload
+
+
+def test_fmu_engine_start_value_errors_are_one_line(tmp_path, capsys):
+    assert main(["simulate", "--set", "plant.no_such_parameter=1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "plant has no variable 'no_such_parameter'" in err
+    assert main(["simulate", "--set", "controller.feedback=maybe"]) == 2
+    assert "controller.feedback = 'maybe' is not a valid Boolean value" in capsys.readouterr().err
+    assert main(["simulate", "--set", "plant.payload_mass=-1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "payload_mass = -1.0 kg rejected" in err
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert main(["simulate", "--scenario", str(bad)]) == 2
+    assert "scenario file" in capsys.readouterr().err
