@@ -52,3 +52,26 @@ def test_monte_carlo_cases():
     assert cases == monte_carlo_cases(200, seed=3)
     assert all(0 <= c["payload_mass"] <= 5 for c in cases)
     assert all(abs(c["youngs_modulus"] / 206e9 - 1) <= 0.05 and abs(c["density"] / 8253 - 1) <= 0.05 for c in cases)
+
+
+def test_cli_batch_on_an_existing_scheduler(loop_fmus, tmp_path, capsys):
+    """`flexarm batch --scheduler ADDRESS` sends the runs to a dask.distributed scheduler it did not start
+    (how users outgrow one machine); the table, the plot and the JSON summary come back."""
+    import json
+
+    from dask.distributed import LocalCluster
+
+    from flexarm.cli import main
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        code = main(["batch", "--payload", "0", "-1", "--scheduler", cluster.scheduler_address,
+                     "--out", str(tmp_path / "sweep.csv"), "--json"])
+        served = "case" in cluster.scheduler.task_prefixes  # the runs' task keys are case-<i>-<ns>
+    assert code == 0 and served
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["runs"] == 2 and summary["failed"] == 1  # -1 kg refused by the plant, recorded, not lost
+    with open(summary["table"]) as f:
+        table = list(csv.DictReader(f))
+    assert table[0]["status"] == "ok" and table[1]["status"] in ("failed", "error")
+    assert float(table[0]["last_time_s"]) == pytest.approx(12.5)
+    assert open(summary["plot"], "rb").read(4) == b"\x89PNG"
