@@ -1,0 +1,56 @@
+"""The project's entry points on a fresh machine with only Python 3.11+ (standard library only).
+
+    python3 tasks.py demo    # main job: builds both FMUs, runs the paper scenario, writes dist/
+    python3 tasks.py test    # the test suite (what .ci/run calls)
+    python3 tasks.py bench   # every benchmark command
+
+Each creates ``.venv/`` and installs the project with its test tools into it the first time (and again
+when pyproject.toml changes), then runs the command inside it.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+BIN = VENV / ("Scripts" if sys.platform == "win32" else "bin")
+MARKER = VENV / ".installed"
+
+COMMANDS = {
+    "demo": [["flexarm", "demo", "--out", "dist"]],
+    "test": [["python", "-m", "pytest", "-q"]],
+    "bench": [["flexarm", "bench"], ["flexarm", "bench", "--stage1"], ["flexarm", "bench", "--fmu"],
+              ["flexarm", "bench", "--batch", "16"]],
+}
+
+
+def ensure_environment() -> None:
+    if MARKER.exists() and MARKER.stat().st_mtime >= (ROOT / "pyproject.toml").stat().st_mtime:
+        return
+    if sys.version_info < (3, 11):
+        sys.exit(f"tasks.py: Python 3.11+ is needed, this is {sys.version.split()[0]}")
+    venv.EnvBuilder(with_pip=True).create(VENV)
+    python = str(BIN / "python")
+    subprocess.run([python, "-m", "pip", "install", "--quiet", "--upgrade", "pip"], check=True, cwd=ROOT)
+    subprocess.run([python, "-m", "pip", "install", "--quiet", "-e", ".[dev]"], check=True, cwd=ROOT)
+    MARKER.touch()
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 1 or argv[0] not in COMMANDS:
+        print(f"usage: python3 tasks.py {{{'|'.join(COMMANDS)}}}", file=sys.stderr)
+        return 2
+    ensure_environment()
+    for command in COMMANDS[argv[0]]:
+        code = subprocess.run([str(BIN / command[0]), *command[1:]], cwd=ROOT).returncode
+        if code:
+            return code
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
