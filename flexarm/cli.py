@@ -315,8 +315,8 @@ def cmd_bench(args) -> int:
 
         result = batch_benchmark(*_fmus(), n_runs=args.batch)
         print(json.dumps(result) if args.json else
-              f"{result['n_runs']} co-simulations through the FMUs on Dask: 1 worker {result['wall_s'][1]:.1f} s, "
-              f"2 workers {result['wall_s'][2]:.1f} s, speed-up {result['ratio']:.2f}")
+              f"{result['n_runs']} co-simulations through the FMUs on Dask (median of {result['repeats']}): 1 worker "
+              f"{result['wall_s'][1]:.1f} s, 2 workers {result['wall_s'][2]:.1f} s, speed-up {result['ratio']:.2f}")
         return 0
     if args.fmu:
         from harness.bench import format_loop_benchmark, loop_benchmark

@@ -192,28 +192,33 @@ def plot_summary(rows: list[dict], path) -> str:
     return str(path)
 
 
-def batch_benchmark(plant_fmu, controller_fmu, n_runs: int = 16, stop_time=None, workers=(1, 2)) -> dict:
-    """The same ``n_runs`` payload cases on 1 worker and on 2 workers; wall times and the speed-up ratio.
-    Cluster start-up is excluded (the cluster is started, warmed with one run per worker, then timed)."""
+def batch_benchmark(plant_fmu, controller_fmu, n_runs: int = 16, stop_time=None, workers=(1, 2),
+                    repeats: int = 3) -> dict:
+    """The same ``n_runs`` payload cases on 1 worker and on 2 workers, ``repeats`` times each; median wall
+    times and the speed-up ratio of the medians. Cluster start-up is excluded (the cluster is started,
+    warmed with one run per worker, then timed)."""
     from dask.distributed import Client, LocalCluster
 
     cases = payload_sweep(np.linspace(0.0, 5.0, n_runs), **({"stop_time": stop_time} if stop_time else {}))
-    walls = {}
+    samples = {}
     for n in workers:
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
                 Client(cluster) as client:
             warm = dict(cases[0], stop_time=0.01)
             client.run(lambda: None)
             run_batch(plant_fmu, controller_fmu, [warm] * n, scheduler=client, progress=False)
-            t0 = time.perf_counter()
-            rows = run_batch(plant_fmu, controller_fmu, cases, scheduler=client, progress=False)
-            walls[n] = time.perf_counter() - t0
-            failed = [r for r in rows if r["status"] != "ok"]
-            if failed:
-                raise RuntimeError(f"{len(failed)} benchmark runs failed: {failed[0].get('error')}")
+            samples[n] = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                rows = run_batch(plant_fmu, controller_fmu, cases, scheduler=client, progress=False)
+                samples[n].append(time.perf_counter() - t0)
+                failed = [r for r in rows if r["status"] != "ok"]
+                if failed:
+                    raise RuntimeError(f"{len(failed)} benchmark runs failed: {failed[0].get('error')}")
+    walls = {n: float(np.median(v)) for n, v in samples.items()}
     lo, hi = workers
-    return {"n_runs": n_runs, "wall_s": walls, "ratio": walls[lo] / walls[hi],
-            "per_run_s": {n: w / n_runs * n for n, w in walls.items()}}
+    return {"n_runs": n_runs, "repeats": repeats, "wall_s": walls, "samples_s": samples,
+            "ratio": walls[lo] / walls[hi], "per_run_s": {n: w / n_runs * n for n, w in walls.items()}}
 
 
 if __name__ == "__main__":
