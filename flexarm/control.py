@@ -33,8 +33,9 @@ along too (``tests/test_simulate.py``).
 
 Interpolation. :class:`TrajectoryInterpolator` is ``Trajectory.interpolate(t)`` (linear on the uniform grid,
 exact at the samples, held outside the window where the trajectory is at rest) with the arrays packed once,
-so one call in the control loop costs one row blend instead of nine dict entries; it uses the trajectory's
-own ``sample_index`` for the grid arithmetic, so both give the same numbers (tested).
+so one call in the control loop costs one row blend instead of nine dict entries; its grid arithmetic is
+``flexarm.trajectory.grid_index``, the function behind ``Trajectory.sample_index``, so both give the same
+numbers (tested).
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ import numpy as np
 from .model import Model, _kernel_data, _terms, build_model, dynamics_terms, partition
 from .params import ArmParameters
 from .robust import UncertaintyBounds, gain_lower_bound, robust_gains
-from .trajectory import GRID_TOLERANCE, Trajectory
+from .trajectory import Trajectory, grid_index
 
 __all__ = ["ControllerSettings", "TrajectorySample", "TrajectoryInterpolator", "control_law",
            "control_terms", "robust_bounds_along_trajectory"]
@@ -174,8 +175,8 @@ class TrajectoryInterpolator:
     """Linear interpolation of a :class:`Trajectory` on its uniform grid (exact at the grid points).
 
     Outside [t_start, t_end] the first / last sample is held. Same values as ``Trajectory.interpolate``,
-    packed for speed in the control loop: one compiled row blend (:func:`_grid_row`, the arithmetic of
-    ``Trajectory.sample_index``) instead of one per field.
+    packed for speed in the control loop: one compiled row blend (:func:`_grid_row`, on
+    ``flexarm.trajectory.grid_index`` like ``Trajectory.sample_index``) instead of one per field.
     """
 
     def __init__(self, trajectory: Trajectory):
@@ -209,21 +210,9 @@ class TrajectoryInterpolator:
 
 @numba.njit(cache=True)
 def _grid_row(packed, t_start, step, t, out):
-    """out = the packed samples at t: ``Trajectory.sample_index`` (snap within GRID_TOLERANCE of a sample,
-    held outside the grid) and the same (1 - w) a + w b blend as ``Trajectory.interpolate``."""
-    last = packed.shape[0] - 1
-    s = (t - t_start) / step
-    nearest = np.rint(s)  # half to even, like round()
-    w = 0.0
-    if abs(s - nearest) <= GRID_TOLERANCE:
-        k = min(max(int(nearest), 0), last)
-    elif s <= 0.0:
-        k = 0
-    elif s >= last:
-        k = last
-    else:
-        k = int(np.floor(s))
-        w = s - k
+    """out = the packed samples at t: ``grid_index`` (snap within GRID_TOLERANCE of a sample, held outside
+    the grid) and the same (1 - w) a + w b blend as ``Trajectory.interpolate``."""
+    k, w = grid_index(t_start, step, packed.shape[0] - 1, t)
     if w == 0.0:
         out[:] = packed[k]
     else:

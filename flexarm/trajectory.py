@@ -53,6 +53,7 @@ import zlib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from .params import ArmParameters
@@ -246,17 +247,7 @@ class Trajectory:
         """
         if not math.isfinite(t):
             raise ValueError(f"t = {t!r} must be a finite time (s)")
-        last = len(self.times) - 1
-        s = (t - self.t_start) / self.step
-        nearest = round(s)
-        if abs(s - nearest) <= GRID_TOLERANCE:
-            return min(max(nearest, 0), last), 0.0
-        if s <= 0.0:
-            return 0, 0.0
-        if s >= last:
-            return last, 0.0
-        k = math.floor(s)
-        return k, s - k
+        return grid_index(self.t_start, self.step, len(self.times) - 1, float(t))
 
     def interpolate(self, t: float) -> dict[str, np.ndarray]:
         """References at time t: every array field but ``times``, linear between samples, held outside."""
@@ -266,6 +257,22 @@ class Trajectory:
             samples = getattr(self, name)
             references[name] = samples[k].copy() if w == 0.0 else (1.0 - w) * samples[k] + w * samples[k + 1]
         return references
+
+
+@numba.njit(cache=True)
+def grid_index(t_start, step, last, t):
+    """(k, w) of time t on the uniform grid t_start + i step, i = 0 .. last: the arithmetic of
+    ``Trajectory.sample_index``, compiled so the control loop's row blend uses the very same code."""
+    s = (t - t_start) / step
+    nearest = np.rint(s)  # half to even, like round()
+    if abs(s - nearest) <= GRID_TOLERANCE:
+        return min(max(int(nearest), 0), last), 0.0
+    if s <= 0.0:
+        return 0, 0.0
+    if s >= last:
+        return last, 0.0
+    k = int(np.floor(s))
+    return k, s - k
 
 
 ARRAY_FIELDS = tuple(f.name for f in fields(Trajectory) if f.name != "metadata")
