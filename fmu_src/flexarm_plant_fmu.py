@@ -10,8 +10,6 @@ import fmi_glue as glue  # noqa: E402  (rewritten at build time)
 
 _RES = glue.prepare_resources(__file__, BUILD_CONFIG)
 
-import math  # noqa: E402
-
 import numpy as np  # noqa: E402
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String  # noqa: E402,F401
 
@@ -202,12 +200,10 @@ class FlexArmPlant(glue.FlexarmSlave, Fmi2Slave):
         if bad:
             return self.rep.error(f"doStep refused: {bad}")
         tau = self.tau.copy()
-        if not all(map(math.isfinite, tau.tolist())):
-            i = next(i for i, v in enumerate(tau.tolist()) if not math.isfinite(v))
-            return self.rep.error(f"doStep at t = {current_time:.6g} s refused: input tau[{i + 1}] = "
-                                  f"{tau[i]!r} N.m is not finite")
         try:
             new = advance(self._model, self._state, tau, float(step_size), self._settings)
+        except ValueError as exc:  # advance refuses a non-finite tau (the step was checked above)
+            return self.rep.error(f"doStep at t = {current_time:.6g} s refused: input {exc}")
         except IntegratorError as exc:
             return self.rep.discard(f"doStep from t = {current_time:.6g} s over {step_size:.6g} s discarded "
                                     f"with tau = {tau.tolist()} N.m: {exc}")

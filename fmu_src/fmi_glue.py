@@ -238,11 +238,3 @@ def state_to_bytes(state) -> bytes:
 
 def state_from_bytes(data: bytes):
     return pickle.loads(bytes(data))
-
-
-def copy_state(state: dict) -> dict:
-    """Deep-enough copy: numpy arrays and lists copied, scalars shared."""
-    out = {}
-    for k, v in state.items():
-        out[k] = v.copy() if hasattr(v, "copy") else v
-    return out

@@ -109,7 +109,7 @@ class RobustController(glue.FlexarmSlave, Fmi2Slave):
     # ------------------------------------------------------------------------------------ setters
     def _set_input(self, name, i, v):
         getattr(self, name)[i] = v  # checked when tau is computed (a non-finite input gives tau = NaN + error)
-        self._outputs = None
+        self._inputs_changed()
 
     def _set_switch(self, name, v):
         setattr(self, name, bool(v))

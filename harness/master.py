@@ -172,6 +172,10 @@ class _FmiCallFailed(Exception):
         self.function = function
 
 
+def _consecutive(indices: list[int]) -> bool:
+    return indices == list(range(indices[0], indices[0] + len(indices)))
+
+
 class _Reader:
     """One fmi2GetReal per step for a component: the union of its connected and recorded outputs, into a
     preallocated buffer (``values`` views it), through the raw ctypes function fmpy loaded (fmpy's wrapper
@@ -200,7 +204,7 @@ class _Writer:
         self.target = target
         self.n = len(vrs)
         self.vrs = (fmi2ValueReference * self.n)(*vrs)
-        if picks == list(range(picks[0], picks[0] + self.n)):
+        if _consecutive(picks):
             self.picks = None
             self.buffer = (fmi2Real * self.n).from_buffer(reader.buffer, picks[0] * ctypes.sizeof(fmi2Real))
         else:
@@ -275,10 +279,9 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
             cols = [k for k, (c, _, _) in enumerate(columns, 1) if c == name]
             if not picks:
                 continue
-            consecutive = lambda x: x == list(range(x[0], x[0] + len(x)))  # noqa: E731
             recorders.append((readers[name].values,
-                              slice(picks[0], picks[-1] + 1) if consecutive(picks) else np.array(picks),
-                              slice(cols[0], cols[-1] + 1) if consecutive(cols) else np.array(cols)))
+                              slice(picks[0], picks[-1] + 1) if _consecutive(picks) else np.array(picks),
+                              slice(cols[0], cols[-1] + 1) if _consecutive(cols) else np.array(cols)))
         rows = np.empty((n_steps + 1, len(columns) + 1))
 
         # the exchange as a flat list of calls

@@ -79,8 +79,7 @@ print("RESULT" + json.dumps(out))
     return {float(k): v for k, v in json.loads(run.stdout.split("RESULT", 1)[1]).items()}
 
 
-def _tip_error_figures(tip, tip_desired):
-    error = np.linalg.norm(tip - tip_desired, axis=1)
+def _max_rms(error):
     return float(error.max()), float(np.sqrt(np.mean(error**2)))
 
 
@@ -113,9 +112,9 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
         assert m >= n - 1
         loops = {c: simulate_closed_loop(PAPER_ARM, nominal, traj, ControllerSettings(), payload=payload, coupling=c)
                  for c in ("jacobi", "gauss-seidel")}
-        cosim_max, cosim_rms = _tip_error_figures(tip, loops["jacobi"].tip_desired[:m])
-        jac_max, jac_rms = _tip_error_figures(loops["jacobi"].tip[:m], loops["jacobi"].tip_desired[:m])
-        gs_max, gs_rms = _tip_error_figures(loops["gauss-seidel"].tip[:m], loops["gauss-seidel"].tip_desired[:m])
+        cosim_max, cosim_rms = _max_rms(np.linalg.norm(tip - loops["jacobi"].tip_desired[:m], axis=1))
+        jac_max, jac_rms = _max_rms(loops["jacobi"].tip_error[:m])
+        gs_max, gs_rms = _max_rms(loops["gauss-seidel"].tip_error[:m])
         lines.append(f"Mp = {payload:g} kg: tip error max / rms: libcosim {cosim_max:.4g} / {cosim_rms:.4g} m, "
                      f"in-process Jacobi {jac_max:.4g} / {jac_rms:.4g} m, in-process Gauss-Seidel {gs_max:.4g} / "
                      f"{gs_rms:.4g} m (delay effect x{jac_max / gs_max:.3g} on the max); "
