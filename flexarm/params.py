@@ -20,9 +20,11 @@ Open choices, each a parameter:
   of M_ff^-1 (M_ff - M_fr Gamma) 1.6e-5 at rest), and a few mm of deformation make det(M_ff - M_fr Gamma)
   change sign, so Eq. 6 has impasse points and no bounded solution can be computed. Default alpha = 0.95: the
   largest weight tried that keeps the decoupling non-singular along the paper's circle with margin (no sign
-  change up to 1.75x the default trajectory's deformation; alpha = 0.9 fails at 1.5x, 0.8 at 1.25x). The
-  first-order error it leaves in Eq. 2 (~0.5 mm per cm of tip deflection) is removed by the stable
-  inversion's exact-tip correction, so the exact FEM tip still tracks the circle.
+  change up to 1.75x the default trajectory's deformation). The first-order error it leaves in Eq. 2 (~0.5 mm
+  per cm of tip deflection) is removed by the stable inversion's exact-tip correction, so the exact FEM tip
+  still tracks the circle. It is the output of the plant's ``y`` and the first one stage 1 tries; stage 1
+  falls back to lower weights (and other inversion models) where this one is not uniformly hyperbolic or
+  regular along the motion (``flexarm.inversion``, e.g. payloads of 0.5-1 kg) and records its choice.
 * ``geometry`` — the paper's floating-frame model is linear in the deformation ("linear"): a bent link keeps
   its length along the root frame's x axis, so it has no foreshortening and no centrifugal (geometric)
   stiffening, which makes a fast-spinning link soften without bound. "quadratic" adds the foreshortening of

@@ -24,8 +24,8 @@ DEFAULT_DURATION = 12.0
 12 s makes the flexibility matter while staying inside the small-deformation model: the stable inversion
 then has elastic tip deflections of 6.4 / 2.3 / 1.5 cm (1.4 % of link 1's length), and the rigid-inverse
 baseline misses the tip by centimetres. The deflection grows like 1/T^2: at T = 6 s link 1 would bend
-by 5.6 % of its length and the internal dynamics (Eq. 6) loses its well-posedness (see flexarm.params,
-gamma_slope_weight). The paper's c = 7 rad/s^2 (max |q_rd''|) would need T of about 3 s, i.e. metre-scale
+by 5.6 % of its length, beyond the small-deformation model; stage 1 accepts T >= 6.39 s on this arm
+(``flexarm.inversion.shortest_valid_duration``). The paper's c = 7 rad/s^2 (max |q_rd''|) would need T of about 3 s, i.e. metre-scale
 deflections of the Table 1 links with a solid circular section; with T = 12 s max |q_rd''| = 0.44 rad/s^2.
 """
 
