@@ -94,6 +94,10 @@ ANDERSON_MEMORY = 3
 FIRST_TIP_ERROR = 1e-3
 # The quasi-static deflection (a lower estimate of the dynamic one) this far beyond the limit is refused at once.
 QUASI_STATIC_REFUSAL = 1.25
+# After the first exact-tip correction the deflection is within 0.3 % of its converged value (measured on
+# 4-link arms near their shortest valid duration): this far beyond the limit the motion is refused without
+# converging the tip to tip_tol, which would take 20 more corrections there.
+EARLY_REFUSAL = 1.02
 # Elastic coordinates must have died out to this level at both window ends (m or rad).
 WINDOW_END_TOLERANCE = 1e-6
 # Slope weights of Gamma (Eq. 1) tried below the arm's own, in order.
@@ -148,7 +152,7 @@ class InversionSettings:
     pre_window: float = 0.5  # s of rest before the motion (pre-actuation), lengthened if the tails need it
     post_window: float = 0.5  # s of rest after it (post-actuation), likewise
     tip_tol: float = 1e-8  # m, exact-tip error at which the outer correction stops
-    max_corrections: int = 20
+    max_corrections: int = 30  # the paper's arm needs 5; 4-link arms near their shortest valid T up to 20
     correction_bandwidth: float = 10.0  # Hz, low-pass of the exact-tip correction (motion content < 1 Hz)
     ilc: ILCSettings = ILCSettings()
     modes: int | None = None
@@ -626,6 +630,10 @@ def stable_inversion(inversion: InversionModel, circle, ik, settings: InversionS
         error = desired - tip_position(model, q)
         tip_error = float(np.max(np.linalg.norm(error, axis=1)))
         tip_errors.append(tip_error)
+        ratio = _deflection_ratio(model, sol.qf)
+        if len(tip_errors) > 1 and ratio.max() > EARLY_REFUSAL * p.max_deflection_ratio:
+            link = int(np.argmax(ratio))
+            raise MotionTooFastError("deflection beyond the limit", link + 1, float(ratio[link]), circle.duration)
         if tip_error <= p.tip_tol and final:
             return _finish(inversion, times, output, sol.joints, (sol.qf, sol.qf_dot, sol.qf_ddot), desired,
                            trials, history, decay_rate)
@@ -854,31 +862,36 @@ def _circle_text(circle) -> str:
 
 
 def shortest_valid_duration(params: ArmParameters, circle, damping: float | None = None,
-                            settings: InversionSettings = InversionSettings(), max_steps: int = 8):
+                            settings: InversionSettings = InversionSettings(), max_steps: int = 8,
+                            known_ratio: float | None = None):
     """Shortest duration T (s) of ``circle`` whose stable inversion keeps every link's tip deflection within
     ``settings.max_deflection_ratio`` of its length, and the deflection ratio there.
 
     Deflection from inertial loads scales like 1/T^2 along a fixed path (every joint acceleration and squared
     rate does); the dynamic part of the response makes it only approximately so. Fixed point
-    T <- T sqrt(ratio(T) / (0.99 limit)) on the solved deflection, stopped within 3 % below the limit."""
+    T <- T sqrt(ratio(T) / (0.99 limit)) on the solved deflection, stopped within 3 % below the limit.
+    ``known_ratio``: the deflection ratio already found at ``circle.duration`` (a refusal's), not solved again."""
     from .ik import DEFAULT_DAMPING
 
     damping = DEFAULT_DAMPING if damping is None else damping
     limit = settings.max_deflection_ratio
-    duration, ratio, valid = circle.duration, None, False
+    duration, ratio, best = circle.duration, known_ratio, None
     for _ in range(max_steps):
-        try:
-            result, _ = _solve(params, replace(circle, duration=duration), damping, settings)
-            ratio, valid = float(result.deflection_ratio.max()), True
-        except MotionTooFastError as exc:
-            ratio, valid = exc.ratio, False
-        if valid and 0.97 * limit <= ratio <= limit:
-            return duration, ratio
-        duration = duration * math.sqrt(ratio / (0.99 * limit))
-    if valid:
-        return duration, ratio
-    raise InversionError(f"could not bracket the shortest valid duration (last T = {duration:.4g} s, deflection "
-                         f"{ratio * 100:.3g} % of a link's length)")
+        if ratio is None:
+            try:
+                result, _ = _solve(params, replace(circle, duration=duration), damping, settings)
+                ratio = float(result.deflection_ratio.max())
+                best = (duration, ratio) if best is None or duration < best[0] else best
+            except MotionTooFastError as exc:
+                ratio = exc.ratio
+        if best is not None and best[0] == duration and 0.97 * limit <= ratio:
+            return best
+        last = (duration, ratio)
+        duration, ratio = duration * math.sqrt(ratio / (0.99 * limit)), None
+    if best is not None:  # valid, if not within 3 % of the limit: the shortest duration that was solved
+        return best
+    raise InversionError(f"could not bracket the shortest valid duration (last T = {last[0]:.4g} s, deflection "
+                         f"{last[1] * 100:.3g} % of a link's length)")
 
 
 def build_trajectory(params: ArmParameters = PAPER_ARM, circle=None, damping: float | None = None,
@@ -896,7 +909,7 @@ def build_trajectory(params: ArmParameters = PAPER_ARM, circle=None, damping: fl
     try:
         result, screens = _solve(params, circle, damping, settings)
     except MotionTooFastError as exc:
-        shortest, _ = shortest_valid_duration(params, circle, damping, settings)
+        shortest, _ = shortest_valid_duration(params, circle, damping, settings, known_ratio=exc.ratio)
         if shortest <= circle.duration:
             raise InversionError(f"stage 1 failed at T = {circle.duration:g} s with link {exc.link} deflecting "
                                  f"{exc.ratio * 100:.3g} % of its length, although T = {shortest:.4g} s stays within "
