@@ -201,11 +201,13 @@ def envelope_benchmark(count: int = 100, seed: int = 0, workers: int = 1, progre
     refused_ok = [r for r in rows if r["status"] == "refused" and r["refusal_problem"] is None]
     valid = len(rows) - len(refused_ok)
     cpu = np.array([r["cpu_s"] for r in converged]) if converged else np.zeros(1)
+    refused_cpu = np.array([r["cpu_s"] for r in rows if r["status"] == "refused"] or [0.0])
     return {"cases": len(rows), "seed": seed, "converged": len(converged), "refused_physical": len(refused_ok),
             "impasse": sum(bool(r.get("impasse")) for r in refused_ok),
             "failed": [r for r in rows if r["status"] == "failed acceptance" or r.get("refusal_problem")],
             "convergence_rate": len(converged) / valid if valid else 1.0,
             "cpu_s_median": float(np.median(cpu)), "cpu_s_max": float(cpu.max()),
+            "refused_cpu_s_median": float(np.median(refused_cpu)), "refused_cpu_s_max": float(refused_cpu.max()),
             "worst_replay_m": max((r["replay_error_m"] for r in converged), default=0.0),
             "worst_tip_m": max((r["tip_error_m"] for r in converged), default=0.0),
             "worst_residual": max((r["residual"] for r in converged), default=0.0), "rows": rows}

@@ -499,7 +499,8 @@ def _format_envelope(result) -> str:
              f"{len(result['failed'])} failed",
              f"  convergence rate on the physically valid cases: {result['convergence_rate'] * 100:.1f} %",
              f"  stage-1 CPU time per converged case: median {result['cpu_s_median']:.2f} s, max "
-             f"{result['cpu_s_max']:.2f} s (one core)",
+             f"{result['cpu_s_max']:.2f} s (one core); per refusal: median {result['refused_cpu_s_median']:.2f} s, "
+             f"max {result['refused_cpu_s_max']:.2f} s",
              f"  worst: open-loop replay {result['worst_replay_m']:.2g} m, exact tip {result['worst_tip_m']:.2g} m, "
              f"Eq. 5 residual {result['worst_residual']:.2g}"]
     lines += [f"  FAILED case {r['index']}: {r.get('error') or r.get('failed')}" for r in result["failed"]]
