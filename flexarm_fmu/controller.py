@@ -108,13 +108,17 @@ class RobustController(glue.FlexarmSlave):
             self._error_once(f"reference at t = {t!r} s failed: {type(exc).__name__}: {exc}")
             return self.pack(ControllerOutputs(nan, nan, np.full(2, math.nan)))
 
-    # ------------------------------------------------------------------------------------ FMI calls
-    def setup_experiment(self, start_time, stop_time, tolerance):
-        self._t0 = self._time = float(start_time)
+    # ------------------------------------------------------------------------------------ FMI hooks
+    def _setup(self, start_time, stop_time, tolerance):
+        self._t0 = self._time = start_time
         self._outputs = None
+        return True
 
-    def enter_initialization_mode(self):
+    def _enter_initialisation(self):
         self.rep.info(f"flexarm {flexarm.__version__} from {flexarm.__name__}")
+        return self._load_trajectory()
+
+    def _load_trajectory(self):
         path = os.path.join(self.resources, self.build["trajectory"])
         try:
             nominal = ArmParameters.from_dict(self.build["nominal_arm"])
@@ -135,15 +139,15 @@ class RobustController(glue.FlexarmSlave):
             return self.rep.error(self._init_error)
         return True
 
-    def exit_initialization_mode(self):
+    def _exit_initialisation(self):
         if self._init_error:
             return self.rep.error(self._init_error)
         return True
 
-    def do_step(self, current_time, step_size):
-        bad = glue.check_step(current_time, step_size)
-        if bad:
-            return self.rep.error(f"doStep refused: {bad}")
+    def _fmu_time(self):
+        return self._time
+
+    def _step(self, current_time, step_size):
         if self._rejected or self._reference is None:
             return self.rep.error("doStep refused: " + ("; ".join(self._rejected.values()) if self._rejected
                                                          else self._init_error or "not initialised"))
@@ -152,10 +156,13 @@ class RobustController(glue.FlexarmSlave):
         return True
 
     # ------------------------------------------------------------------------------------ FMU state
-    def _get_fmu_state(self):
-        return {**self._common_state(), "time": self._time, "t0": self._t0}
+    def _save(self):
+        return {"time": np.array([self._time]), "t0": np.array([self._t0])}
 
-    def _set_fmu_state(self, state):
-        self._restore_common_state(state)
-        self._time, self._t0 = state["time"], state["t0"]
-        self._parameters_changed()
+    def _restore(self, values):
+        times = [values["time"], values["t0"]]
+        if not all(isinstance(t, np.ndarray) and t.shape == (1,) and np.isfinite(t).all() for t in times):
+            raise ValueError(f"time, t0 = {times!r} are not finite numbers")
+        if self._mode != glue.INSTANTIATED and self._reference is None and not self._load_trajectory():
+            raise ValueError(self._init_error)
+        self._time, self._t0 = float(times[0][0]), float(times[1][0])

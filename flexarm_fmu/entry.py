@@ -18,8 +18,23 @@ import os
 # execution, so the dict outlives every instance (one list slot per instantiation).
 globals().setdefault("_references_released_by_pythonfmu", []).append(globals())
 if "Slave" in globals():
-    Slave = globals()["Slave"]
+    # A later execution: findClass only needs the name under which the module holds the slave class ("Slave",
+    # an Fmi2Slave subclass found in the locals), then takes the class itself from the module. It keeps
+    # (never releases) the repr of every class in the MRO of what it finds, a new string each time for the
+    # real class (5 classes, ~1 KiB per instantiation): it finds this stand-in instead, whose MRO reprs
+    # are the same string objects every time (only object's is new).
+    Slave = globals()["_SlaveName"]
 else:
+    class _SameRepr(type):
+        def __repr__(cls):
+            return cls.REPR  # one string object per class, whoever asks
+
+    class _Fmi2SlaveName(metaclass=_SameRepr):
+        REPR = "<class 'pythonfmu.Fmi2Slave'>"  # findClass matches "<class '...\.Fmi2Slave'" in the MRO
+
+    class _SlaveName(_Fmi2SlaveName):
+        REPR = "<class 'entry.Slave'>"
+
     _resources = os.path.dirname(os.path.abspath(__file__))
     with open(os.path.join(_resources, "build.json"), encoding="utf-8") as _file:
         _config = json.load(_file)

@@ -1,4 +1,5 @@
-"""FMI glue shared by the two slaves: the interface table registered with pythonfmu and reached through it only.
+"""FMI glue shared by the two slaves: the interface table registered with pythonfmu and reached through it only,
+every FMI call checked against the FMI 2.0 co-simulation state machine, and no Python exception let out.
 
 :class:`FlexarmSlave` (a pythonfmu ``Fmi2Slave``) registers the variables of ``interface.variables(ROLE, n)``
 (n from the arm in the FMU's ``build.json``) and serves every get and set from them:
@@ -11,15 +12,31 @@
   logs fmi2Error naming the variable and the value, and is remembered in ``_rejected`` until a valid value
   is set, so later calls fail with the reason.
 
+Errors. pythonfmu 0.7.0 turns any exception that leaves a slave method into fmi2Fatal and frees the Python
+object (the instance is dead). So every method pythonfmu calls is an :func:`fmi_call`: it checks that the call
+is allowed in the current mode (:data:`ALLOWED`), runs the slave's hook, and turns any exception into an
+fmi2Error log line naming the FMI function. The libpython shim (``shim/fmu_shim.c``) makes the call return the
+worst status logged during it. A refused call changes nothing: the instance stays usable.
+
+Modes (FMI 2.0 section 4.2.4, co-simulation): ``instantiated`` -> (fmi2EnterInitializationMode)
+``initialisation`` -> (fmi2ExitInitializationMode) ``step`` -> (fmi2Terminate) ``terminated``; a failed
+initialisation leaves the instance in ``error`` (fmi2Reset, fmi2SetFMUstate or fmi2FreeInstance get it out).
+Fixed parameters can be set before fmi2ExitInitializationMode only, tunable ones also in step mode (they
+take effect from the next output read or step).
+
 The slave provides ``ROLE``, ``OUTPUTS``, ``initial_parameters(build)``, ``initial_inputs(build)``,
-``_output_array()``, ``_inputs_changed()``, ``_parameters_changed()`` and ``REJECTED_CONSEQUENCE``.
+``_output_array()``, ``_inputs_changed()``, ``_parameters_changed()``, ``REJECTED_CONSEQUENCE``, the hooks
+``_setup``, ``_enter_initialisation``, ``_exit_initialisation``, ``_step`` (each returning True or the
+Reporter's False), ``_fmu_time()``, ``_save()`` and ``_restore(values)`` (the slave's part of the FMU state).
 """
 
 from __future__ import annotations
 
-import copy
+import functools
 import math
-import pickle
+import os
+import re
+import weakref
 
 import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
@@ -29,11 +46,46 @@ from pythonfmu.enums import Fmi2Status
 
 import flexarm
 
-from . import interface
+from . import interface, state_format
 from .runtime import read_build_config
 
 _TYPES = {"Real": fmi_variables.Real, "Integer": fmi_variables.Integer, "Boolean": fmi_variables.Boolean,
           "String": fmi_variables.String}
+_FALLBACK = {"Real": math.nan, "Integer": 0, "Boolean": False, "String": ""}  # what a refused get returns
+
+INSTANTIATED, INITIALISATION, STEP, TERMINATED, ERROR = "instantiated", "initialisation", "step", "terminated", "error"
+MODES = (INSTANTIATED, INITIALISATION, STEP, TERMINATED, ERROR)
+_GET = {INITIALISATION, STEP, TERMINATED, ERROR}
+_SET = {INSTANTIATED, INITIALISATION, STEP}  # which variables: _settable
+# FMI function -> the modes it is allowed in (FMI 2.0, table of section 4.2.4). The FMU state functions are
+# allowed in every mode; fmi2Reset and fmi2FreeInstance are pythonfmu's (they do not reach the slave).
+ALLOWED = {"fmi2SetupExperiment": {INSTANTIATED}, "fmi2EnterInitializationMode": {INSTANTIATED},
+           "fmi2ExitInitializationMode": {INITIALISATION}, "fmi2DoStep": {STEP}, "fmi2Terminate": {STEP},
+           **{f"fmi2Get{t}": _GET for t in _TYPES}, **{f"fmi2Set{t}": _SET for t in _TYPES},
+           "fmi2GetFMUstate": set(MODES), "fmi2SetFMUstate": set(MODES)}
+# doStep accepts a currentCommunicationPoint this close to the FMU's own time (s, relative to max(1, |t|)):
+# a host's t0 + k h and the FMU's t0 + h + ... + h differ by rounding, ~k ulp (1e-12 s after 10^4 steps at 10 s).
+TIME_TOLERANCE = 1e-9
+# Largest communication step (s): the plant integrates it in 1 ms sub-steps, so this bounds one doStep's work
+# (10^4 sub-steps, ~0.3 s at the default mesh); the loop is designed for 1 ms.
+MAX_COMMUNICATION_STEP = 10.0
+
+
+# pythonfmu 0.7.0 keeps a reference to the text and the category of every message it passes on (its
+# clearLogBuffer never releases the PyObject_GetAttr results): each new string object logged stays allocated
+# for the life of the process. Repeated messages (an instance's start-up lines, the same refusal) are
+# therefore logged as one shared string object each, which costs a reference count instead of memory; the
+# table is bounded so that varying texts cannot grow it without limit (beyond it they leak as before).
+_MESSAGES: dict[str, str] = {}
+_MAX_MESSAGES = 4096
+_CATEGORIES = {status: (f"logStatus{status.name.capitalize()}" if f"logStatus{status.name.capitalize()}" in
+                         Fmi2Slave.log_categories else "logAll") for status in Fmi2Status}  # as Fmi2Slave.log
+
+
+def _shared(text: str) -> str:
+    if len(_MESSAGES) < _MAX_MESSAGES:
+        return _MESSAGES.setdefault(text, text)
+    return _MESSAGES.get(text, text)
 
 
 class Reporter:
@@ -41,12 +93,12 @@ class Reporter:
     libpython shim returns the worst status logged during a call, e.g. fmi2Error from a setter)."""
 
     def __init__(self, slave, name: str):
-        self.slave = slave
+        self.slave = weakref.proxy(slave)  # no reference cycle: the slave is freed when pythonfmu drops it
         self.name = name
 
     def _log(self, msg, status):
         try:
-            self.slave.log(f"{self.name}: {msg}", status)
+            self.slave.log(_shared(f"{self.name}: {msg}"), status, _CATEGORIES[status])
         except Exception:  # logging must never turn into fmi2Fatal
             pass
 
@@ -68,6 +120,8 @@ def check_step(current_time, step_size) -> str | None:
         return f"currentCommunicationPoint = {current_time!r} s is not finite"
     if not (is_finite_number(step_size) and step_size > 0.0):
         return f"communicationStepSize = {step_size!r} s must be a positive finite number"
+    if step_size > MAX_COMMUNICATION_STEP:
+        return f"communicationStepSize = {step_size!r} s exceeds the limit of {MAX_COMMUNICATION_STEP} s"
     return None
 
 
@@ -75,12 +129,52 @@ def is_finite_number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
-def state_to_bytes(state) -> bytes:
-    return pickle.dumps(state, protocol=4)
+def fmi_call(function: str, refused=lambda self, *args: False):
+    """The FMI entry point ``function``: refused with fmi2Error (returning ``refused(self, *args)``) in a mode
+    :data:`ALLOWED` does not list, and any exception logged as fmi2Error instead of escaping to pythonfmu."""
+    allowed = ALLOWED[function]
+
+    def wrap(method):
+        @functools.wraps(method)
+        def call(self, *args):
+            try:
+                if self._mode not in allowed:
+                    self.rep.error(f"{function} in {self._mode} mode is not allowed "
+                                   f"(allowed in: {', '.join(m for m in MODES if m in allowed)})")
+                    return refused(self, *args)
+                return method(self, *args)
+            except Exception as exc:  # a bug or an argument no check foresaw: the call fails, the instance lives
+                try:
+                    self.rep.error(f"{function} failed: {type(exc).__name__}: {exc}")
+                    return refused(self, *args)
+                except Exception:
+                    return refused(None, *args)
+        return call
+    return wrap
 
 
-def state_from_bytes(data: bytes):
-    return pickle.loads(bytes(data))
+def _fallback(kind):
+    return lambda self, vrs: [_FALLBACK[kind]] * len(vrs)
+
+
+def _forget_repeated_path(resources: str):
+    """pythonfmu 0.7.0 inserts the resources directory at the front of sys.path at every instantiation: keep
+    the first copy only, so that sys.path (searched by every import) does not grow with each instance."""
+    import sys
+
+    if sys.path.count(resources) > 1:
+        first = sys.path.index(resources)
+        sys.path[first + 1:] = [p for p in sys.path[first + 1:] if p != resources]
+
+
+def _model_guid(resources: str) -> str:
+    """The GUID in the FMU's modelDescription.xml (beside resources/), "" outside an FMU."""
+    try:
+        with open(os.path.join(resources, os.pardir, "modelDescription.xml"), encoding="utf-8") as f:
+            found = re.search(r'\sguid="([^"]*)"', f.read())
+        return found.group(1) if found else ""
+    except OSError:
+        return ""
 
 
 class FlexarmSlave(Fmi2Slave):
@@ -91,9 +185,16 @@ class FlexarmSlave(Fmi2Slave):
     OUTPUTS = None  # the library component's outputs (a NamedTuple): its fields are the Real output signals
     REJECTED_CONSEQUENCE = ""
 
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        cls._live = weakref.WeakSet()  # the class's instances (their GUIDs: which saved states are foreign)
+
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        _forget_repeated_path(self.resources)
+        self._mode = INSTANTIATED
         self.build = read_build_config(self.resources)
+        self.guid = _model_guid(self.resources)
         self.n_links = len(self.build["arm"]["lengths"])
         component = interface.COMPONENTS[self.ROLE]
         self.rep = Reporter(self, component.model_identifier)
@@ -108,7 +209,8 @@ class FlexarmSlave(Fmi2Slave):
         for v in interface.variables(self.ROLE, self.n_links):
             s = v.signal
             variable = _TYPES[s.type](v.name, causality=Fmi2Causality[s.causality],
-                                      variability=Fmi2Variability[s.variability], description=v.description)
+                                      variability=Fmi2Variability[s.variability], description=v.description,
+                                      getter=_through_get_set, setter=_through_get_set)
             self.register_variable(variable)
             self._variables[variable.value_reference] = v
         outputs = tuple(s.name for s in component.signals if s.causality == "output" and s.type == "Real")
@@ -120,6 +222,16 @@ class FlexarmSlave(Fmi2Slave):
                             for kind in ("input", "output")}
         self._n_outputs = len(self._real_slots["output"])
         self._requests = {}
+        type(self)._live.add(self)
+
+    def to_xml(self, model_options=None):
+        """The model description (pythonfmu's builder): it reads the start values through the getters, which
+        FMI forbids in instantiated mode, so they are served as in initialisation mode meanwhile."""
+        mode, self._mode = self._mode, INITIALISATION
+        try:
+            return super().to_xml(model_options or {})
+        finally:
+            self._mode = mode
 
     # ---------------------------------------------------------------------------------------- layout
     def input_view(self, signal: str) -> np.ndarray:
@@ -149,35 +261,65 @@ class FlexarmSlave(Fmi2Slave):
             slots = self._requests[key] = [table[vr] for vr in key[1]]
         return slots
 
-    def _variable(self, vr, kind):
-        v = self._variables[vr]
-        if v.signal.type != kind:
-            raise TypeError(f"variable {v.name} (valueReference {vr}) is a {v.signal.type}, not a {kind}")
+    def _variable(self, function, vr, kind):
+        """The variable of value reference ``vr`` if it is a ``kind``, else None (the reason logged)."""
+        v = self._variables.get(vr)
+        if v is None:
+            self.rep.error(f"{function}: unknown value reference {vr} (this FMU has "
+                           f"{min(self._variables)}..{max(self._variables)})")
+        elif v.signal.type != kind:
+            self.rep.error(f"{function}: variable {v.name} (valueReference {vr}) is a {v.signal.type}, not "
+                           f"a{'n' if kind[0] in 'IA' else ''} {kind}")
+            v = None
         return v
 
     def _parameter(self, v):
         value = self.parameters[v.signal.name]
         return value[v.index] if isinstance(value, list) else value
 
-    def _value(self, vr, kind):
-        v = self._variable(vr, kind)
-        s = v.signal
-        if s.causality == "parameter":
-            return self._parameter(v)
-        if kind == "String":
-            return self._strings[v.name]
-        return (self._inputs if s.causality == "input" else self._output_array())[v.slot]
+    def _get(self, function, vrs, kind):
+        out = []
+        for vr in vrs:
+            v = self._variable(function, vr, kind)
+            if v is None:
+                out.append(_FALLBACK[kind])
+            elif v.signal.causality == "parameter":
+                out.append(self._parameter(v))
+            elif kind == "String":
+                out.append(self._strings[v.name])
+            else:
+                out.append((self._inputs if v.signal.causality == "input" else self._output_array())[v.slot])
+        cast = {"Real": float, "Integer": int, "Boolean": bool, "String": str}[kind]
+        return [cast(value) for value in out]
 
-    def _set(self, vr, value, kind):
-        v = self._variable(vr, kind)
+    def _settable(self, function, v, value) -> bool:
+        """Whether ``v`` may be set in the current mode (else logged): inputs and parameters before the end of
+        initialisation, inputs and tunable parameters in step mode; never outputs."""
         s = v.signal
-        if s.causality == "input":
-            self._inputs[v.slot] = value  # checked where it is used (a setter cannot refuse a step)
+        if s.causality == "output":
+            return self.rep.error(f"{function}: {v.name} is an output and cannot be set")
+        if self._mode == STEP and s.causality == "parameter" and s.variability != "tunable":
+            return self.rep.error(f"{function} on {s.variability} parameter {v.name} in step mode is not allowed "
+                                  f"(value {value!r} refused; {v.name} stays {self._parameter(v)!r})")
+        return True
+
+    def _set(self, function, vrs, values, kind):
+        """Set ``vrs`` to ``values`` if every one of them may be set (else none is, the reasons logged)."""
+        if len(vrs) != len(values):
+            return self.rep.error(f"{function}: {len(vrs)} value references, {len(values)} values")
+        targets = [self._variable(function, vr, kind) for vr in vrs]
+        if not all(v is not None and self._settable(function, v, value) for v, value in zip(targets, values)):
+            return False
+        inputs = False
+        for v, value in zip(targets, values):
+            if v.signal.causality == "input":
+                self._inputs[v.slot] = value  # checked where it is used (a setter cannot refuse a step)
+                inputs = True
+            else:
+                self._set_parameter(v, value)
+        if inputs:
             self._inputs_changed()
-        elif s.causality == "parameter":
-            self._set_parameter(v, value)
-        else:
-            self.rep.error(f"{v.name} is an output and cannot be set")
+        return True
 
     def _set_parameter(self, v, value):
         old = self._parameter(v)
@@ -195,62 +337,192 @@ class FlexarmSlave(Fmi2Slave):
             self.rep.error(msg)
         self._parameters_changed()
 
+    @fmi_call("fmi2GetReal", _fallback("Real"))
     def get_real(self, vrs):
         slots = self._bulk(vrs, "output")
         if slots is not None:
             values = self._output_array().tolist()
             return [values[i] for i in slots]
-        return [float(self._value(vr, "Real")) for vr in vrs]
+        return self._get("fmi2GetReal", vrs, "Real")
 
+    @fmi_call("fmi2SetReal")
     def set_real(self, vrs, values):
         slots = self._bulk(vrs, "input")
-        if slots is None:
-            for vr, value in zip(vrs, values):
-                self._set(vr, value, "Real")
-            return
+        if slots is None or len(values) != len(slots):
+            return self._set("fmi2SetReal", vrs, values, "Real")
         for slot, value in zip(slots, values):
             self._inputs[slot] = value
         self._inputs_changed()
 
+    @fmi_call("fmi2GetInteger", _fallback("Integer"))
     def get_integer(self, vrs):
-        return [int(self._value(vr, "Integer")) for vr in vrs]
+        return self._get("fmi2GetInteger", vrs, "Integer")
 
+    @fmi_call("fmi2SetInteger")
     def set_integer(self, vrs, values):
-        for vr, value in zip(vrs, values):
-            self._set(vr, value, "Integer")
+        self._set("fmi2SetInteger", vrs, values, "Integer")
 
+    @fmi_call("fmi2GetBoolean", _fallback("Boolean"))
     def get_boolean(self, vrs):
-        return [bool(self._value(vr, "Boolean")) for vr in vrs]
+        return self._get("fmi2GetBoolean", vrs, "Boolean")
 
+    @fmi_call("fmi2SetBoolean")
     def set_boolean(self, vrs, values):
-        for vr, value in zip(vrs, values):
-            self._set(vr, value, "Boolean")
+        self._set("fmi2SetBoolean", vrs, values, "Boolean")
 
+    @fmi_call("fmi2GetString", _fallback("String"))
     def get_string(self, vrs):
-        return [str(self._value(vr, "String")) for vr in vrs]
+        return self._get("fmi2GetString", vrs, "String")
 
+    @fmi_call("fmi2SetString")
     def set_string(self, vrs, values):
-        for vr, value in zip(vrs, values):
-            self._set(vr, value, "String")
+        self._set("fmi2SetString", vrs, values, "String")
+
+    # ---------------------------------------------------------------------------------------- life cycle
+    @fmi_call("fmi2SetupExperiment")
+    def setup_experiment(self, start_time, stop_time, tolerance):
+        if not is_finite_number(start_time):
+            return self.rep.error(f"fmi2SetupExperiment: startTime = {start_time!r} s is not finite")
+        return self._setup(float(start_time), stop_time, tolerance)
+
+    @fmi_call("fmi2EnterInitializationMode")
+    def enter_initialization_mode(self):
+        ok = self._enter_initialisation()
+        self._mode = INITIALISATION if ok else ERROR
+        return ok
+
+    @fmi_call("fmi2ExitInitializationMode")
+    def exit_initialization_mode(self):
+        ok = self._exit_initialisation()
+        self._mode = STEP if ok else ERROR
+        return ok
+
+    @fmi_call("fmi2DoStep")
+    def do_step(self, current_time, step_size):
+        bad = check_step(current_time, step_size)
+        if bad:
+            return self.rep.error(f"doStep refused: {bad}")
+        t = self._fmu_time()
+        if abs(current_time - t) > TIME_TOLERANCE * max(1.0, abs(t)):
+            return self.rep.error(f"doStep: currentCommunicationPoint {current_time!r} s differs from the FMU's "
+                                  f"time {t!r} s")
+        return self._step(current_time, step_size)
+
+    @fmi_call("fmi2Terminate")
+    def terminate(self):
+        self._mode = TERMINATED
 
     # ---------------------------------------------------------------------------------------- state
-    def _common_state(self) -> dict:
-        return {"parameters": copy.deepcopy(self.parameters), "inputs": self._inputs.copy(),
-                "rejected": dict(self._rejected)}
+    @fmi_call("fmi2GetFMUstate", lambda self: None)
+    def _get_fmu_state(self):
+        values = {"mode": self._mode, "inputs": self._inputs.copy()}
+        for signal in interface.COMPONENTS[self.ROLE].signals:
+            if signal.causality == "parameter":
+                values[f"parameter/{signal.name}"] = _stored(self.parameters[signal.name])
+        values.update({f"rejected/{name}": msg for name, msg in self._rejected.items()})
+        values.update({f"{self.ROLE}/{name}": value for name, value in self._save().items()})
+        return state_format.SavedState(self.ROLE, self.guid, values)
 
-    def _restore_common_state(self, state: dict):
-        self.parameters = copy.deepcopy(state["parameters"])
-        self._inputs[:] = state["inputs"]
-        self._rejected = dict(state["rejected"])
+    @fmi_call("fmi2SetFMUstate")
+    def _set_fmu_state(self, state):
+        """Restore ``state`` (every value checked first; a state that does not fit changes nothing)."""
+        if not isinstance(state, state_format.SavedState):
+            return self.rep.error(f"fmi2SetFMUstate: {type(state).__name__} is not an FMU state of this FMU")
+        if state.problem:
+            return self.rep.error(f"fmi2SetFMUstate: {state.problem}")
+        if state.role != self.ROLE or state.guid != self.guid:
+            return self.rep.error(f"fmi2SetFMUstate: the state was saved by the {state.role} FMU with GUID "
+                                  f"{state.guid}, this is the {self.ROLE} FMU with GUID {self.guid}")
+        values = dict(state.values)
+        try:
+            restored = self._decoded(values)
+        except (KeyError, ValueError, TypeError) as exc:
+            return self.rep.error(f"fmi2SetFMUstate: the state does not fit this FMU: {exc}")
+        before = self._get_fmu_state()
+        try:
+            self._mode, self.parameters, self._rejected = restored
+            self._inputs[:] = values.pop("inputs")
+            prefix = f"{self.ROLE}/"
+            self._restore({name[len(prefix):]: value for name, value in values.items() if name.startswith(prefix)})
+            self._parameters_changed()
+            self._inputs_changed()
+        except Exception as exc:
+            self._set_fmu_state(before)
+            return self.rep.error(f"fmi2SetFMUstate: the state was not restored ({type(exc).__name__}: {exc}); "
+                                  "the FMU is as before the call")
+        return True
+
+    def _decoded(self, values):
+        """(mode, parameters, rejected) of a saved state's values, each checked against the interface table."""
+        mode = values.get("mode")
+        if mode not in MODES:
+            raise ValueError(f"mode {mode!r} is not one of {MODES}")
+        inputs = values.get("inputs")
+        if not (isinstance(inputs, np.ndarray) and inputs.dtype.kind == "f" and inputs.shape == self._inputs.shape):
+            raise ValueError(f"inputs must be {self._inputs.size} float64 values")
+        parameters = {}
+        for signal in interface.COMPONENTS[self.ROLE].signals:
+            if signal.causality == "parameter":
+                parameters[signal.name] = _loaded(signal, values.get(f"parameter/{signal.name}"),
+                                                  len(self.parameters[signal.name])
+                                                  if isinstance(self.parameters[signal.name], list) else None)
+        rejected = {name[len("rejected/"):]: msg for name, msg in values.items() if name.startswith("rejected/")}
+        if not all(isinstance(msg, str) for msg in rejected.values()):
+            raise ValueError("rejected-parameter messages must be text")
+        return mode, parameters, rejected
 
     @staticmethod
     def _fmu_state_to_bytes(state):
-        return state_to_bytes(state)
+        try:
+            return state_format.encode(state)
+        except Exception:  # pythonfmu calls this on the class (no instance to log to); the shim checks handles
+            return b""
 
-    @staticmethod
-    def _fmu_state_from_bytes(data):
-        return state_from_bytes(data)
+    @classmethod
+    def _fmu_state_from_bytes(cls, data):
+        try:
+            state = state_format.decode(data, cls.ROLE)
+        except Exception as exc:
+            return state_format.SavedState(cls.ROLE, "", {}, f"not decoded: {type(exc).__name__}: {exc}")
+        guids = {slave.guid for slave in list(cls._live)}
+        if state.problem is None and state.guid not in guids:
+            state.problem = (f"saved by the {cls.ROLE} FMU with GUID {state.guid}, not by this one "
+                             f"({', '.join(sorted(guids))})")
+        return state
+
+
+def _through_get_set(*_):
+    """The per-variable getter and setter pythonfmu wants: never called, get_real & co. serve every variable.
+    Given explicitly so that register_variable does not probe the slave for attributes named like each
+    variable (each probe of a new name string leaves it in the interpreter's type-attribute cache)."""
+    raise NotImplementedError("variables are read and written through get_*/set_*")
 
 
 def _typed(value, kind):
     return {"Real": float, "Integer": int, "Boolean": bool, "String": str}[kind](value)
+
+
+def _stored(value):
+    """A parameter value as the state format stores it: an array (a list, a number, a flag) or text."""
+    if isinstance(value, str):
+        return value
+    if isinstance(value, bool):
+        return np.array([value])
+    if isinstance(value, int):
+        return np.array([value], np.int64)
+    return np.array(value if isinstance(value, list) else [value], float)
+
+
+def _loaded(signal, value, size):
+    """The parameter value of ``signal`` from its stored form (``size``: the list length, None for a scalar),
+    refused (ValueError) unless it is of the declared type and size and satisfies the table's rule."""
+    if signal.type == "String":
+        items = [value] if isinstance(value, str) else None
+    else:
+        kind = {"Real": "f", "Integer": "i", "Boolean": "b"}[signal.type]
+        ok = isinstance(value, np.ndarray) and value.dtype.kind == kind and value.size == (size or 1)
+        items = [_typed(v, signal.type) for v in value.tolist()] if ok else None
+    if items is None or not all(interface.accepts(signal, v) for v in items):
+        raise ValueError(f"parameter {signal.name} = {value!r} is not {size or 1} value(s) of "
+                         f"{interface.requirement(signal)}")
+    return items if size is not None else items[0]

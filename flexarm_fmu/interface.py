@@ -73,6 +73,11 @@ class Variable:
         return self.signal.description.format(i=self.label)
 
 
+# Bounds of the parameters that scale the plant's work, the library's (flexarm.params.MAX_ELEMENTS, GEOMETRIES;
+# repeated here because this module is standard library only, tests/test_fmu_hostile.py checks they agree).
+MAX_ELEMENTS = 32
+GEOMETRIES = ("linear", "quadratic")
+
 # name: (what a value must be, the test); a Real must also be a finite number, an Integer an integer
 VALUE_RULES = {
     "finite": ("a finite number", lambda v: True),
@@ -80,6 +85,9 @@ VALUE_RULES = {
     ">=0": ("a finite number >= 0", lambda v: v >= 0.0),
     "[0,1)": ("a finite number in [0, 1)", lambda v: 0.0 <= v < 1.0),
     ">=1": ("an integer >= 1", lambda v: v >= 1),
+    "elements": (f"an integer in [1, {MAX_ELEMENTS}] (the limit of elements per link)",
+                 lambda v: 1 <= v <= MAX_ELEMENTS),
+    "geometry": (" or ".join(map(repr, GEOMETRIES)), lambda v: v in GEOMETRIES),
 }
 
 
@@ -87,6 +95,8 @@ def accepts(signal: Signal, value) -> bool:
     """Whether ``value`` is a valid value of parameter ``signal`` (its type and its rule)."""
     if signal.type == "Boolean":
         return isinstance(value, bool)
+    if signal.type == "String":
+        return isinstance(value, str) and (VALUE_RULES[signal.rule][1](value) if signal.rule else True)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         return False
     if signal.type == "Integer" and int(value) != value:
@@ -98,6 +108,8 @@ def requirement(signal: Signal) -> str:
     """What a valid value of parameter ``signal`` is, in words."""
     if signal.type == "Boolean":
         return "true or false"
+    if signal.type == "String" and not signal.rule:
+        return "text"
     return VALUE_RULES[signal.rule][0] if signal.rule else f"a finite {signal.type}"
 
 
@@ -121,7 +133,10 @@ PLANT = (
     _joint("w_tip", "output", "m", "elastic tip deflection of link {i}"),
     VERSION,
     _scalar("payload_mass", "Real", "parameter", "fixed", "tip point mass", "kg", rule=">=0"),
-    _scalar("n_elements", "Integer", "parameter", "fixed", "Hermite beam elements per link (>= 1)", rule=">=1"),
+    _scalar("n_elements", "Integer", "parameter", "fixed",
+            f"Hermite beam elements per link (1 ... {MAX_ELEMENTS})", rule="elements"),
+    _scalar("geometry", "String", "parameter", "fixed", "link kinematics: 'linear' (the paper's floating-frame "
+            "model) or 'quadratic' (with foreshortening, so rotating links stiffen)", rule="geometry"),
     _scalar("damping_ratio", "Real", "parameter", "fixed",
             "structural damping ratio of the first clamped-free mode of each link, in [0, 1)", "1", rule="[0,1)"),
     _joint("q0", "parameter", "rad", "initial joint angle {i} (at rest)", rule="finite"),

@@ -12,14 +12,15 @@ import numpy as np
 
 import flexarm
 from flexarm.integrator import IntegratorError, PlantState
-from flexarm.model import build_model
+from flexarm.model import build_model, plant_modes
 from flexarm.params import ArmParameters
 from flexarm.plant import ArmPlant, PlantOutputs
 
 from . import glue
 
 # FMU parameter -> ArmParameters field (youngs_modulus and density: one value for all links)
-ARM_FIELDS = {"payload_mass": "payload_mass", "n_elements": "n_elements", "damping_ratio": "damping_ratio",
+ARM_FIELDS = {"payload_mass": "payload_mass", "n_elements": "n_elements", "geometry": "geometry",
+              "damping_ratio": "damping_ratio",
               "length": "lengths", "area": "areas", "youngs_modulus": "youngs_modulus", "density": "density",
               "motor_inertia": "motor_inertia"}
 
@@ -65,7 +66,8 @@ class FlexArmPlant(glue.FlexarmSlave):
         pass  # tau is checked at doStep
 
     def _parameters_changed(self):
-        pass  # the model is (re)built from the parameters at initialisation
+        if self._plant is None:  # the model is (re)built from the parameters at initialisation
+            self._out = self._rest_outputs()
 
     # ------------------------------------------------------------------------------------ model
     def _arm(self) -> ArmParameters:
@@ -84,17 +86,20 @@ class FlexArmPlant(glue.FlexarmSlave):
     def _build(self):
         arm = self._arm()
         if self._model is None or self._model.params != arm:
-            self._model = build_model(arm)
+            self._model = build_model(arm, modes=plant_modes(arm))  # reduced where that is faster
         return arm
 
-    # ------------------------------------------------------------------------------------ FMI calls
-    def setup_experiment(self, start_time, stop_time, tolerance):
-        self._t0 = float(start_time)
+    # ------------------------------------------------------------------------------------ FMI hooks
+    def _setup(self, start_time, stop_time, tolerance):
+        self._t0 = start_time
+        self._out = self._rest_outputs()
+        return True
 
-    def enter_initialization_mode(self):
+    def _enter_initialisation(self):
         self.rep.info(f"flexarm {flexarm.__version__} from {flexarm.__name__}")
+        return True
 
-    def exit_initialization_mode(self):
+    def _exit_initialisation(self):
         if self._rejected:
             self._init_error = "invalid parameter(s): " + "; ".join(self._rejected.values())
             return self.rep.error(self._init_error)
@@ -111,18 +116,18 @@ class FlexArmPlant(glue.FlexarmSlave):
             return self.rep.error(self._init_error)
         return True
 
-    def do_step(self, current_time, step_size):
+    def _fmu_time(self):
+        return self._t0 if self._plant is None else self._plant.state.time
+
+    def _step(self, current_time, step_size):
         if self._rejected:
             return self.rep.error("doStep refused: invalid parameter(s): " + "; ".join(self._rejected.values()))
         if self._plant is None:
             return self.rep.error(f"doStep refused: {self._init_error or 'the plant is not initialised'}")
-        bad = glue.check_step(current_time, step_size)
-        if bad:
-            return self.rep.error(f"doStep refused: {bad}")
         tau = self._tau.copy()
         try:
             self._plant.step(tau, float(step_size))
-        except ValueError as exc:  # advance refuses a non-finite tau (the step was checked above)
+        except ValueError as exc:  # advance refuses a non-finite tau (the step was checked before)
             return self.rep.error(f"doStep at t = {current_time:.6g} s refused: input {exc}")
         except IntegratorError as exc:
             return self.rep.discard(f"doStep from t = {current_time:.6g} s over {step_size:.6g} s discarded "
@@ -134,25 +139,25 @@ class FlexArmPlant(glue.FlexarmSlave):
         return True
 
     # ------------------------------------------------------------------------------------ FMU state
-    def _get_fmu_state(self):
-        return {**self._common_state(), "plant": None if self._plant is None else self._plant.state.to_vector(),
-                "t0": self._t0, "init_error": self._init_error}
+    def _save(self):
+        return {"state": None if self._plant is None else self._plant.state.to_vector(),
+                "t0": np.array([self._t0]), "init_error": self._init_error}
 
-    def _set_fmu_state(self, state):
-        self._restore_common_state(state)
-        self._t0 = state["t0"]
-        self._init_error = state["init_error"]
-        if state["plant"] is None:
+    def _restore(self, values):
+        vector, t0, init_error = values["state"], values["t0"], values["init_error"]
+        if not (isinstance(t0, np.ndarray) and t0.shape == (1,) and np.isfinite(t0).all()):
+            raise ValueError(f"t0 = {t0!r} is not one finite number")
+        if not (init_error is None or isinstance(init_error, str)):
+            raise ValueError(f"init_error = {init_error!r} is not text")
+        self._t0, self._init_error = float(t0[0]), init_error
+        if vector is None:
             self._plant = None
             self._out = self._rest_outputs()
             return
-        try:
-            self._build()
-            self._plant = ArmPlant(self._model, np.array(self.parameters["q0"], float), time=self._t0)
-            self._plant.restore(PlantState.from_vector(np.array(state["plant"], float), self._model.n_dof,
-                                                       self._model.n_links))
-            self._out = self.pack(self._plant.outputs)
-        except Exception as exc:
-            self._plant = None
-            self._init_error = f"setFMUstate failed: {type(exc).__name__}: {exc}"
-            self.rep.error(self._init_error)
+        if not (isinstance(vector, np.ndarray) and vector.dtype.kind == "f" and np.isfinite(vector).all()):
+            raise ValueError("the plant state is not an array of finite numbers")
+        self._build()
+        plant = ArmPlant(self._model, np.array(self.parameters["q0"], float), time=self._t0)
+        plant.restore(PlantState.from_vector(vector, self._model.n_dof, self._model.n_links))
+        self._plant = plant
+        self._out = self.pack(plant.outputs)

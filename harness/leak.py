@@ -1,0 +1,75 @@
+"""Memory per FMU instance: instantiate, initialise, step, terminate and free one FMU many times in one process
+and follow its resident memory (``flexarm bench --fmu-leak``; tests/test_fmu_leak.py runs a short version).
+
+    python -m harness.leak FMU CYCLES [WARMUP]    # prints the result as JSON
+
+runs in a fresh process of its own (the figures are about this process only). ``growth_per_cycle_b`` is the
+least-squares slope of the resident set size over the cycles after ``warmup`` (a steady leak shows as a
+constant slope; allocator noise of a few pages averages out over hundreds of cycles).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+STEPS = 10  # per cycle, 1 ms each
+_PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+def rss_bytes() -> int:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * _PAGE
+
+
+def cycles(fmu: str, n: int, warmup: int) -> dict:
+    """Run ``n`` cycles of the FMU in this process; RSS after each."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    from .master import fmi_log
+
+    unzipped = extract(fmu)
+    md = read_model_description(unzipped)
+    inputs = [v.valueReference for v in md.modelVariables if v.causality == "input"]
+    outputs = [v.valueReference for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    t0 = float(md.defaultExperiment.startTime)
+    callbacks = fmi_log().callbacks
+    rss = []
+    for _ in range(n):
+        slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier,
+                          instanceName="leak")
+        slave.instantiate(loggingOn=False, callbacks=callbacks)
+        slave.setupExperiment(startTime=t0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        for k in range(STEPS):
+            slave.setReal(inputs, [0.0] * len(inputs))
+            slave.getReal(outputs)
+            slave.doStep(t0 + k * 1e-3, 1e-3)
+        slave.terminate()
+        slave.freeInstance()
+        rss.append(rss_bytes())
+    after = np.array(rss[warmup:], float)
+    slope = float(np.polyfit(np.arange(after.size), after, 1)[0]) if after.size > 1 else float("nan")
+    return {"fmu": str(fmu), "cycles": n, "warmup": warmup, "steps_per_cycle": STEPS,
+            "rss_first_b": rss[0], "rss_warm_b": rss[warmup - 1] if warmup else rss[0], "rss_last_b": rss[-1],
+            "growth_per_cycle_b": slope, "messages_logged": len(fmi_log().messages)}
+
+
+def measure(fmu, n: int = 1000, warmup: int = 200) -> dict:
+    """``cycles`` in a fresh interpreter (the result as a dict)."""
+    proc = subprocess.run([sys.executable, "-m", "harness.leak", str(fmu), str(n), str(warmup)],
+                          capture_output=True, text=True, check=True,
+                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+if __name__ == "__main__":
+    if len(sys.argv) not in (3, 4):
+        sys.exit(__doc__)
+    print(json.dumps(cycles(sys.argv[1], int(sys.argv[2]), int(sys.argv[3]) if len(sys.argv) == 4 else 0)))
