@@ -252,7 +252,7 @@ def markdown_table(n_links: int) -> str:
     def cell(role, causality):
         items = []
         for s in COMPONENTS[role].signals:
-            if s.causality != causality or s.type == "String":
+            if s.causality != causality or (s.type == "String" and causality == "output"):
                 continue
             label = (f"`{s.name}[1..{n_links}]`" if s.size == PER_JOINT else
                      ", ".join(f"`{n}`" for n in s.names(n_links)))

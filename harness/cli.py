@@ -313,13 +313,14 @@ def cmd_build(args) -> int:
             raise ValueError("--duration chooses the stage-1 trajectory; --trajectory FILE gives it already")
         nominal = load_trajectory(args.trajectory).arm
         elements = args.elements if args.elements is not None else (nominal.n_elements or 2)
-        plant_arm = nominal.replace(n_elements=elements, payload_mass=args.payload)
+        plant_arm = nominal.replace(n_elements=elements, payload_mass=args.payload, geometry=args.plant_geometry)
         built = build_fmus(args.out, trajectory=args.trajectory, plant_arm=plant_arm, cache_dir=args.cache)
     else:
         nominal, circle, settings = arm_and_circle(args)
         if nominal.n_elements < 1:
             raise ValueError(f"--elements {nominal.n_elements} must be >= 1")
-        built = build_fmus(args.out, nominal, circle, plant_arm=nominal.replace(payload_mass=args.payload),
+        built = build_fmus(args.out, nominal, circle,
+                           plant_arm=nominal.replace(payload_mass=args.payload, geometry=args.plant_geometry),
                            cache_dir=args.cache, settings=settings)
     for role in interface.ROLES:
         r = built[role]
@@ -408,7 +409,7 @@ def cmd_demo(args) -> int:
             rows.append(_variant_metrics(result))
     plant, controller = _fmus(str(out))
     for payload in (0.0, 5.0):
-        run = fmu_loop(plant, controller, payload)
+        run = fmu_loop(plant, controller, payload, plant_start={"geometry": "linear"})  # the paper's plant
         write_csv(str(out / f"fmu_result_{payload:g}kg.csv"), run.result)
         plot_closed_loop(loop_trace(run), out / "plots", f"fmu_{payload:g}kg")
         rows.append({**loop_report(run, payload), "variant": "robust, FMUs (fmpy master)"})
@@ -446,6 +447,15 @@ def cmd_bench(args) -> int:
         print(json.dumps(result) if args.json else
               f"{result['n_runs']} co-simulations through the FMUs on Dask (median of {result['repeats']}): 1 worker "
               f"{result['wall_s'][1]:.1f} s, 2 workers {result['wall_s'][2]:.1f} s, speed-up {result['ratio']:.2f}")
+        return 0
+    if args.fmu_leak:
+        from .leak import measure
+
+        results = [measure(fmu, n=args.fmu_leak) for fmu in _fmus()]
+        print(json.dumps(results) if args.json else "\n".join(
+            f"{Path(r['fmu']).name}: {r['cycles']} instantiate/initialise/{r['steps_per_cycle']} steps/free cycles in "
+            f"one process: resident memory {r['rss_first_b'] / 2**20:.1f} -> {r['rss_last_b'] / 2**20:.1f} MiB, "
+            f"{r['growth_per_cycle_b'] / 1024:.2f} KiB per cycle after cycle {r['warmup']}" for r in results))
         return 0
     if args.fmu:
         from .bench import format_loop_benchmark, loop_benchmark
@@ -525,6 +535,8 @@ def cmd_summary(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .build import PLANT_GEOMETRY
+
     parser = argparse.ArgumentParser(prog="flexarm", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -558,6 +570,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "1 and on 2 Dask workers instead")
     bench.add_argument("--fmu", action="store_true", help="time the closed loop through the built FMUs "
                        "(dist/) and split it into FMI overhead, physics and control")
+    bench.add_argument("--fmu-leak", type=int, metavar="CYCLES", nargs="?", const=1000, default=0,
+                       help="memory per FMU instance: CYCLES (default 1000) instantiate/initialise/step/free cycles "
+                            "of each built FMU in one fresh process, resident-memory growth per cycle after 200")
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(func=cmd_bench)
 
@@ -584,6 +599,9 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--out", default=DIST, help="output directory (default dist/)")
     add_arm_options(build, elements_default=None)
     build.add_argument("--payload", type=float, default=0.0, help="plant default payload_mass in kg (default 0)")
+    build.add_argument("--plant-geometry", choices=("linear", "quadratic"), default=PLANT_GEOMETRY,
+                       help=f"plant default geometry (default {PLANT_GEOMETRY}: with foreshortening; linear = the "
+                            "paper's model, which the controller's stage 1 uses unless --set geometry=... says so)"),
     build.add_argument("--trajectory", metavar="FILE", help="bake this trajectory file into the controller "
                        "instead of computing stage 1 (its arm is the controller's model; the plant gets that arm "
                        "with --elements, default the file's mesh or 2 for a rigid one)")

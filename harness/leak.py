@@ -62,7 +62,8 @@ def cycles(fmu: str, n: int, warmup: int) -> dict:
 
 
 def measure(fmu, n: int = 1000, warmup: int = 200) -> dict:
-    """``cycles`` in a fresh interpreter (the result as a dict)."""
+    """``cycles`` in a fresh interpreter (the result as a dict); the warm-up is at most a fifth of the cycles."""
+    warmup = min(warmup, n // 5)
     proc = subprocess.run([sys.executable, "-m", "harness.leak", str(fmu), str(n), str(warmup)],
                           capture_output=True, text=True, check=True,
                           env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})

@@ -35,6 +35,8 @@ from .master import LoopResult
 REFERENCE_DIR = Path(__file__).resolve().parent / "reference"
 STOP_TIME = 3.0  # s: the first 3 s of the paper's window
 STEP = 1e-3
+# The references are the paper's plant: the linear geometry, set explicitly (the plant FMU's default is quadratic).
+PLANT_GEOMETRY = "linear"
 SCENARIOS = [{"name": f"payload{m:g}_{c}", "payload_kg": float(m), "coupling": c}
              for m in (0.0, 5.0) for c in ("gauss-seidel", "jacobi")]
 # absolute tolerances by signal (first match of the variable name's prefix wins); None = relative REL_TOL
@@ -164,7 +166,8 @@ def _run_scenarios(plant_fmu, controller_fmu, scenarios, stop_time, step):
     for s in scenarios:
         try:
             runs.append(fmu_loop(str(plant_fmu), str(controller_fmu), payload_kg=s["payload_kg"], step=step,
-                                   coupling=s["coupling"], stop_time=stop_time))
+                                   coupling=s["coupling"], stop_time=stop_time,
+                                   plant_start={"geometry": s.get("geometry", PLANT_GEOMETRY)}))
         except ValueError as exc:  # an FMU refused its setup: a run that never started
             runs.append(LoopResult(np.zeros(0, [("time", float)]), False, stop_time, str(exc), 0.0, []))
     return runs

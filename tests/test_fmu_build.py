@@ -118,7 +118,8 @@ def test_guid_reproducible_and_content_derived(built_fmus, tmp_path):
 
 def test_build_command_writes_both_fmus_and_the_ssp(built_fmus, tmp_path, capsys):
     from harness.cli import main
-    assert main(["build", "--out", str(tmp_path), "--cache", str(H.CACHE)]) == 0
+    # the session build's plant is the paper's (linear); `flexarm build` defaults to the quadratic geometry
+    assert main(["build", "--out", str(tmp_path), "--cache", str(H.CACHE), "--plant-geometry", "linear"]) == 0
     printed = capsys.readouterr().out
     for name in ("FlexArmPlant.fmu", "RobustController.fmu", "FlexArmLoop.ssp"):
         assert (tmp_path / name).is_file() and str(tmp_path / name) in printed

@@ -38,9 +38,12 @@ from .sources import LIBRARY, library_version, package_dirs
 from .staging import stage
 from .trajectories import stage1_trajectory
 
-__all__ = ["build_fmus", "STEP_SIZE"]
+__all__ = ["build_fmus", "STEP_SIZE", "PLANT_GEOMETRY"]
 
 STEP_SIZE = 1e-3  # s: the FMUs' DefaultExperiment step, the communication step the controller is designed for
+# The plant FMU's default link kinematics: with foreshortening, so that a plant meant to test the controller does
+# not share the linear model's error on fast motions (issue 15); the paper's scenarios set "linear" at run time.
+PLANT_GEOMETRY = "quadratic"
 
 
 def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTrajectory | None = None, *,
@@ -50,8 +53,8 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
 
     The controller bakes in the stage-1 trajectory of ``nominal`` (default ``PAPER_ARM`` without payload)
     along ``circle`` (default ``CircleTrajectory()``), or the trajectory file ``trajectory`` (its arm is then
-    the nominal model). ``plant_arm``: the plant FMU's default parameters (default: the nominal arm); it
-    starts at rest at the trajectory's first joint angles. ``cache_dir`` (default ``out_dir/cache``) keeps
+    the nominal model). ``plant_arm``: the plant FMU's default parameters (default: the nominal arm with the
+    plant's default geometry, ``PLANT_GEOMETRY``); it starts at rest at the trajectory's first joint angles. ``cache_dir`` (default ``out_dir/cache``) keeps
     the trajectory and the compiled kernels between builds; ``library_dir``: the flexarm sources to vendor
     (default: the installed package); ``settings``: the stage-1 ``InversionSettings`` (default ones).
 
@@ -68,7 +71,7 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     trajectory = Path(trajectory)
     loaded = load_trajectory(trajectory)
     nominal = loaded.arm
-    plant_arm = plant_arm or nominal
+    plant_arm = plant_arm or nominal.replace(geometry=PLANT_GEOMETRY)
     if plant_arm.n_elements < 1:
         raise ValueError(f"the plant FMU needs n_elements >= 1 (the plant arm has {plant_arm.n_elements})")
     if plant_arm.n_links != nominal.n_links:
