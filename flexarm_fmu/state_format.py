@@ -32,7 +32,7 @@ import numpy as np
 MAGIC = b"FLXFMUST"
 FORMAT_VERSION = 1
 HEADER = struct.Struct("<8sH16s40sII")
-RECORD = struct.Struct("<B1sI")  # name length, kind, count (the name sits between the length and the kind)
+KIND_COUNT = struct.Struct("<1sI")  # what follows a record's name: its kind and count
 MAX_PAYLOAD = 64 * 1024 * 1024  # bytes: far above any state of the bounded mesh, far below a host's memory
 _ARRAYS = {b"d": np.dtype("<f8"), b"q": np.dtype("<i8"), b"?": np.dtype("u1")}
 
@@ -95,8 +95,8 @@ def decode(data: bytes, role: str) -> SavedState:
         while at < length:
             size = payload[at]
             name = payload[at + 1:at + 1 + size].decode()
-            _, kind, count = RECORD.unpack_from(payload, at + size)
-            at += RECORD.size + size
+            kind, count = KIND_COUNT.unpack_from(payload, at + 1 + size)
+            at += 1 + size + KIND_COUNT.size
             if kind == b"n":
                 value = None
             elif kind == b"s":

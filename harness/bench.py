@@ -17,6 +17,7 @@ the slaves' FMI glue. Every figure is the median over the repeats; fractions and
 
 from __future__ import annotations
 
+import math
 import tempfile
 import time
 from pathlib import Path
@@ -26,7 +27,7 @@ from fmpy import extract
 
 from flexarm.control import ControllerSettings
 from flexarm.controller import ArmController
-from flexarm.model import build_model
+from flexarm.model import build_model, plant_modes
 from flexarm.params import ArmParameters
 from flexarm.plant import ArmPlant
 from flexarm.simulate import simulate_closed_loop
@@ -63,15 +64,22 @@ def _control(controller, times, qs, qds) -> float:
     return time.perf_counter() - wall
 
 
-def loop_benchmark(plant_fmu: str, controller_fmu: str, repeats: int = 5) -> dict:
+def loop_benchmark(plant_fmu: str, controller_fmu: str, repeats: int = 5, n_elements: int | None = None) -> dict:
+    """Medians of ``repeats`` closed loops through the FMUs (the plant's mesh set to ``n_elements`` if given)
+    against their physics, their control and the in-process loop (left out with ``n_elements``: that loop
+    runs the nodal mesh, the plant FMU the reduced coordinates of ``plant_modes``)."""
     plant_params, trajectory = _baked_in(plant_fmu, controller_fmu)
-    plant = build_model(plant_params)
+    start = {}
+    if n_elements is not None:
+        plant_params = plant_params.replace(n_elements=n_elements)
+        start["n_elements"] = n_elements
+    plant = build_model(plant_params, modes=plant_modes(plant_params))  # the plant FMU's model
     settings = ControllerSettings()
     controller = ArmController(build_model(trajectory.arm), trajectory, settings, lead=settings.lead(STEP))
     samples = {"fmu": [], "physics": [], "control": [], "in_process": []}
     simulated = None
     for _ in range(repeats):
-        run = fmu_loop(plant_fmu, controller_fmu, payload_kg=plant_params.payload_mass, step=STEP)
+        run = fmu_loop(plant_fmu, controller_fmu, payload_kg=plant_params.payload_mass, step=STEP, plant_start=start)
         if not run.completed:
             raise RuntimeError(f"benchmark loop failed: {run.message}")
         trace = loop_trace(run)
@@ -79,12 +87,14 @@ def loop_benchmark(plant_fmu: str, controller_fmu: str, repeats: int = 5) -> dic
         samples["fmu"].append(run.wall_s)
         samples["physics"].append(_physics(plant, trace.q_r[0], trace.tau[:-1]))
         samples["control"].append(_control(controller, trace.times, trace.q_r, trace.qd_r))
-        samples["in_process"].append(simulate_closed_loop(plant_params, trajectory.arm, trajectory, settings,
-                                                          step=STEP).wall_s)
-    median = {k: float(np.median(v)) for k, v in samples.items()}
+        if n_elements is None:
+            samples["in_process"].append(simulate_closed_loop(plant_params, trajectory.arm, trajectory, settings,
+                                                              step=STEP).wall_s)
+    median = {k: float(np.median(v)) if v else math.nan for k, v in samples.items()}
     fmi = median["fmu"] - median["physics"] - median["control"]
     n_steps = int(round(simulated / STEP))
     return {
+        "n_elements": plant_params.n_elements, "geometry": plant_params.geometry, "plant_dof": plant.n_dof,
         "simulated_s": simulated, "steps": n_steps, "repeats": repeats, "median_wall_s": median,
         "samples_wall_s": samples,
         "rtf": {"fmu": simulated / median["fmu"], "in_process": simulated / median["in_process"]},
@@ -98,10 +108,12 @@ def loop_benchmark(plant_fmu: str, controller_fmu: str, repeats: int = 5) -> dic
 
 def format_loop_benchmark(result: dict) -> str:
     s, f, rtf = result["per_step_us"], result["fraction"], result["rtf"]
-    return (f"closed loop through both FMUs, {result['simulated_s']:g} s at h = 1 ms (median of "
+    in_process = ("" if math.isnan(rtf["in_process"]) else
+                  f"\n  in-process loop (no FMI): real-time factor {rtf['in_process']:.1f}; FMU loop / in-process = "
+                  f"{result['fmu_over_in_process']:.2f}")
+    return (f"closed loop through both FMUs, plant n_e = {result['n_elements']} ({result['geometry']}, "
+            f"{result['plant_dof']} coordinates), {result['simulated_s']:g} s at h = 1 ms (median of "
             f"{result['repeats']}): {result['median_wall_s']['fmu']:.2f} s wall, real-time factor {rtf['fmu']:.1f}\n"
             f"  per step {s['fmu']:.0f} us = physics {s['physics']:.0f} us ({100 * f['physics']:.0f} %) + control "
             f"{s['control']:.0f} us ({100 * f['control']:.0f} %) + FMI overhead {s['fmi_overhead']:.0f} us "
-            f"({100 * f['fmi_overhead']:.0f} %)\n"
-            f"  in-process loop (no FMI): real-time factor {rtf['in_process']:.1f}; FMU loop / in-process = "
-            f"{result['fmu_over_in_process']:.2f}")
+            f"({100 * f['fmi_overhead']:.0f} %)" + in_process)

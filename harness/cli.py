@@ -451,16 +451,17 @@ def cmd_bench(args) -> int:
     if args.fmu_leak:
         from .leak import measure
 
-        results = [measure(fmu, n=args.fmu_leak) for fmu in _fmus()]
+        results = [measure(fmu, n=args.fmu_leak, collect=collect) for fmu in _fmus() for collect in (False, True)]
         print(json.dumps(results) if args.json else "\n".join(
             f"{Path(r['fmu']).name}: {r['cycles']} instantiate/initialise/{r['steps_per_cycle']} steps/free cycles in "
-            f"one process: resident memory {r['rss_first_b'] / 2**20:.1f} -> {r['rss_last_b'] / 2**20:.1f} MiB, "
+            f"one process{', gc.collect() after each' if r['collect'] else ''}: resident memory "
+            f"{r['rss_first_b'] / 2**20:.1f} -> {r['rss_last_b'] / 2**20:.1f} MiB, "
             f"{r['growth_per_cycle_b'] / 1024:.2f} KiB per cycle after cycle {r['warmup']}" for r in results))
         return 0
     if args.fmu:
         from .bench import format_loop_benchmark, loop_benchmark
 
-        result = loop_benchmark(*_fmus(), repeats=min(args.repeats, 5))
+        result = loop_benchmark(*_fmus(), repeats=min(args.repeats, 5), n_elements=args.elements)
         print(json.dumps(result) if args.json else format_loop_benchmark(result))
         return 0
     if args.stage1_envelope:
@@ -570,9 +571,12 @@ def build_parser() -> argparse.ArgumentParser:
                        "1 and on 2 Dask workers instead")
     bench.add_argument("--fmu", action="store_true", help="time the closed loop through the built FMUs "
                        "(dist/) and split it into FMI overhead, physics and control")
+    bench.add_argument("--elements", type=int, metavar="N", help="--fmu: the plant FMU's n_elements (default: as "
+                       "built); the in-process comparison is then left out")
     bench.add_argument("--fmu-leak", type=int, metavar="CYCLES", nargs="?", const=1000, default=0,
                        help="memory per FMU instance: CYCLES (default 1000) instantiate/initialise/step/free cycles "
-                            "of each built FMU in one fresh process, resident-memory growth per cycle after 200")
+                            "of each built FMU in one fresh process, resident-memory growth per cycle after 200 (without and "
+                            "with a garbage collection after each cycle)")
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(func=cmd_bench)
 

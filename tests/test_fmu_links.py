@@ -45,7 +45,8 @@ def arm(request, tmp_path_factory):
     out = tmp_path_factory.mktemp(f"links{n}")
     trajectory = build_trajectory(params, circle)
     save_trajectory(trajectory, out / "trajectory.npz")
-    assert main(["build", "--trajectory", str(out / "trajectory.npz"), "--elements", "2", "--out", str(out),
+    assert main(["build", "--trajectory", str(out / "trajectory.npz"), "--elements", "2", "--plant-geometry", "linear",
+                 "--out", str(out),
                  "--cache", str(H.CACHE)]) == 0
     return n, params.replace(n_elements=2), trajectory, str(out / "FlexArmPlant.fmu"), str(out / "RobustController.fmu")
 
