@@ -43,6 +43,7 @@ from .metrics import LoopTrace
 from .model import build_model, tip_deflections, tip_position
 from .params import PAPER_ARM, ArmParameters
 from .plant import ArmPlant
+from .prediction import DelayCompensatedController
 from .reference import CircleTrajectory
 from .trajectory import Trajectory
 
@@ -117,7 +118,7 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
                          integrator_settings: IntegratorSettings | None = None,
                          variant: str | None = None, t_end: float | None = None,
                          max_joint_error: float = 1.0, record_every: int = 1,
-                         coupling: str = "gauss-seidel") -> SimulationResult:
+                         coupling: str = "gauss-seidel", compensate_delay: bool = False) -> SimulationResult:
     """Sampled-data closed loop of the Eq. 8 law on the FEM plant over the trajectory window.
 
     plant_params: the plant (its own mesh; ``payload`` overrides its payload_mass if given).
@@ -132,6 +133,9 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
     ``coupling``: "gauss-seidel" (default) measures at t_k and applies the torque over [t_k, t_k + h];
     "jacobi" is what a master that exchanges all outputs after each step does (libcosim, the fmpy master's
     Jacobi order): the controller at t_k sees the measurement of t_{k-1} (t_0 at k = 0), one step of delay.
+    ``compensate_delay``: the controller predicts the current joint state from that one-step-old measurement
+    (``flexarm.prediction.DelayCompensatedController``, what the controller FMU does under such a master);
+    only meaningful with ``coupling="jacobi"``.
     """
     check_coupling(coupling)
     if not (np.isfinite(step) and step > 0):
@@ -158,6 +162,8 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
         raise ValueError(f"record_every = {record_every!r} must be an integer >= 1")
     lead = settings.lead(step)
     controller = ArmController(nominal, ref, settings, lead=lead)
+    if compensate_delay:
+        controller = DelayCompensatedController(controller, step)
 
     # Like the plant FMU and a real arm: at rest and undeformed at the first desired joint angles (stage 1
     # leaves |q_f(t_start)| < 1e-6, WINDOW_END_TOLERANCE), so both paths start from the same state.
@@ -198,7 +204,7 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
         tip_deflection=tip_deflections(plant_model, qs), wall_s=wall, q=qs, qd=qds, step=float(step), lead=float(lead), motion_end=_motion_end(trajectory),
         payload_kg=float(plant_params.payload_mass), variant=variant,
         info={"plant": plant_params.to_dict(), "nominal": nominal_params.to_dict(),
-              "settings": asdict(settings), "coupling": coupling},
+              "settings": asdict(settings), "coupling": coupling, "compensate_delay": bool(compensate_delay)},
     )
 
 

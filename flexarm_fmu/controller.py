@@ -6,6 +6,13 @@ into ``resources/trajectory.npz`` and loaded with ``flexarm.trajectory.load_traj
 (checked against the nominal arm). tau is direct feedthrough: it is computed from the inputs q, dq set last
 whenever it is read, at the controller's current time (+ time_offset), with the same feedforward lead as
 ``flexarm.simulate.simulate_closed_loop`` (half the DefaultExperiment step).
+
+Masters that exchange every output after the step (libcosim, Jacobi order) read tau at t_k while q, dq are
+still the plant's outputs of t_{k-1}. ``input_delay_steps`` says how old the inputs are: 1 = one step, and
+the controller evaluates Eq. 8 on the joint state ``flexarm.prediction.DelayCompensator`` predicts for t_k
+from them and the torque the master last read (held by the plant over that step); 0 = current; -1 (default)
+= detect: one step when tau is computed after a doStep before any input was set since, else current. A
+Gauss-Seidel master sets q, dq before it reads tau, so it gets exactly what it got without the parameter.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ from flexarm.controller import ArmController, ControllerOutputs
 from flexarm.interpolation import TrajectoryInterpolator
 from flexarm.model import build_model
 from flexarm.params import ArmParameters
+from flexarm.prediction import DelayCompensator
 from flexarm.trajectory import TrajectoryFileError, load_trajectory
 
 from . import glue
@@ -43,12 +51,22 @@ class RobustController(glue.FlexarmSlave):
         self._controller = None  # ArmController of the current parameters, built when first needed
         self._outputs = None  # [tau, q_ref, tip_ref] at the current time and inputs; None = to compute
         self._reported = set()
+        self._compensator = None  # DelayCompensator of the nominal model and trajectory, once loaded
+        self._tau_vrs = frozenset(vr for vr, v in self._variables.items() if v.signal.name == "tau")
+        self._reset_delay_tracking()
+
+    def _reset_delay_tracking(self):
+        self._inputs_current = True  # q, dq set since the last doStep (or the start values before the first)
+        self._step = None  # size of the last doStep (s): how old inputs not set since are
+        self._tau_read = None  # tau as the master last read it: what the plant holds over the next step
+        self._held_tau = None  # tau read before the last doStep: what the plant held over it
 
     @staticmethod
     def initial_parameters(build) -> dict:
         defaults = ControllerSettings()
         return {"Kp": float(defaults.Kp), "Kv": float(defaults.Kv), "feedforward": True, "feedback": True,
-                "time_offset": 0.0, "feedforward_lead": float(defaults.lead(build["step_size"]))}
+                "time_offset": 0.0, "feedforward_lead": float(defaults.lead(build["step_size"])),
+                "input_delay_steps": -1}
 
     def initial_inputs(self, build):
         return np.concatenate([np.array(build["q0"], float), np.zeros(self.n_links)])
@@ -56,6 +74,7 @@ class RobustController(glue.FlexarmSlave):
     # ------------------------------------------------------------------------------------ glue hooks
     def _inputs_changed(self):
         self._outputs = None
+        self._inputs_current = True
 
     def _parameters_changed(self):
         self._controller = self._outputs = None
@@ -64,6 +83,12 @@ class RobustController(glue.FlexarmSlave):
         if self._outputs is None:
             self._outputs = self._compute_outputs()
         return self._outputs
+
+    def get_real(self, vrs):
+        values = super().get_real(vrs)
+        if not self._tau_vrs.isdisjoint(vrs):
+            self._tau_read = self._output_array()[:self.n_links].copy()
+        return values
 
     # ------------------------------------------------------------------------------------ law
     def _error_once(self, msg):
@@ -95,7 +120,7 @@ class RobustController(glue.FlexarmSlave):
         t = self._time + p["time_offset"]
         if all(map(math.isfinite, self._inputs.tolist())):
             try:
-                return self.pack(self._controller.outputs(t, self.q, self.dq))
+                return self.pack(self._controller.outputs(t, *self._joint_state(t)))
             except Exception as exc:
                 self._error_once(f"tau at t = {self._time:.6g} s failed: {type(exc).__name__}: {exc}")
         else:
@@ -108,10 +133,29 @@ class RobustController(glue.FlexarmSlave):
             self._error_once(f"reference at t = {t!r} s failed: {type(exc).__name__}: {exc}")
             return self.pack(ControllerOutputs(nan, nan, np.full(2, math.nan)))
 
+    def _joint_state(self, t):
+        """(q, dq) for Eq. 8 at t: the inputs, or the state predicted from them if they are a step old."""
+        mode = self.parameters["input_delay_steps"]
+        late = mode == 1 or (mode == -1 and not self._inputs_current)
+        if not late or self._held_tau is None:  # before the first step the inputs are the initial state
+            return self.q, self.dq
+        if mode == -1:
+            self._info_once(f"tau read after doStep before q, dq were set: they are taken as measured one step "
+                            f"({self._step:g} s) earlier and the joint state is predicted (input_delay_steps = -1)")
+        return self._compensator.current_state(t, self._step, self.q, self.dq, self._held_tau)
+
+    def _info_once(self, msg):
+        if msg not in self._reported:
+            self._reported.add(msg)
+            self.rep.info(msg)
+
     # ------------------------------------------------------------------------------------ FMI calls
     def setup_experiment(self, start_time, stop_time, tolerance):
         self._t0 = self._time = float(start_time)
         self._outputs = None
+        self._reset_delay_tracking()
+        if self._compensator is not None:
+            self._compensator.restore(())
 
     def enter_initialization_mode(self):
         self.rep.info(f"flexarm {flexarm.__version__} from {flexarm.__name__}")
@@ -121,6 +165,7 @@ class RobustController(glue.FlexarmSlave):
             trajectory = load_trajectory(path, expected_arm=nominal)
             self._reference = TrajectoryInterpolator(trajectory)
             self._nominal = build_model(nominal)
+            self._compensator = DelayCompensator(self._nominal, self._reference)
             self._controller = self._outputs = None
             self._init_error = None
             self.rep.info(f"trajectory {path} loaded: [{trajectory.t_start}, {trajectory.t_end}] s, "
@@ -147,15 +192,24 @@ class RobustController(glue.FlexarmSlave):
         if self._rejected or self._reference is None:
             return self.rep.error("doStep refused: " + ("; ".join(self._rejected.values()) if self._rejected
                                                          else self._init_error or "not initialised"))
+        if self._tau_read is None:  # not read at this point: the plant holds what it would have read
+            self._tau_read = self._output_array()[:self.n_links].copy()
+        self._held_tau, self._step, self._tau_read = self._tau_read, float(step_size), None
         self._time = float(current_time) + float(step_size)
         self._outputs = None
+        self._inputs_current = False
         return True
 
     # ------------------------------------------------------------------------------------ FMU state
     def _get_fmu_state(self):
-        return {**self._common_state(), "time": self._time, "t0": self._t0}
+        return {**self._common_state(), "time": self._time, "t0": self._t0,
+                "delay": (self._inputs_current, self._step, self._tau_read, self._held_tau,
+                          self._compensator.state() if self._compensator is not None else ())}
 
     def _set_fmu_state(self, state):
         self._restore_common_state(state)
         self._time, self._t0 = state["time"], state["t0"]
+        self._inputs_current, self._step, self._tau_read, self._held_tau, predictions = state["delay"]
+        if self._compensator is not None:
+            self._compensator.restore(predictions)
         self._parameters_changed()

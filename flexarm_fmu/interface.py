@@ -80,6 +80,7 @@ VALUE_RULES = {
     ">=0": ("a finite number >= 0", lambda v: v >= 0.0),
     "[0,1)": ("a finite number in [0, 1)", lambda v: 0.0 <= v < 1.0),
     ">=1": ("an integer >= 1", lambda v: v >= 1),
+    "delay": ("-1 (detect), 0 or 1", lambda v: v in (-1, 0, 1)),
 }
 
 
@@ -148,6 +149,9 @@ CONTROLLER = (
             "s", rule="finite"),
     _scalar("feedforward_lead", "Real", "parameter", "fixed", "feedforward read ahead of the sampling instant "
             "(default half the DefaultExperiment step, as flexarm.simulate)", "s", rule=">=0"),
+    _scalar("input_delay_steps", "Integer", "parameter", "fixed", "how old the inputs q, dq are when tau is "
+            "read: 0 current, 1 one communication step (predicted forward on the nominal model), -1 detect "
+            "(one step if tau is read after a doStep before new inputs are set)", rule="delay"),
 )
 
 

@@ -86,10 +86,12 @@ def _max_rms(error):
 
 def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
     """libcosim (C++ master, fixed-step Jacobi) runs the paper scenario (Mp = 0 and 5 kg, the whole window,
-    1 ms). Its tip-error figures agree with flexarm.simulate's in-process loop within 5 % when both couple
-    the same way (Jacobi: the torque applied over [t_k, t_k + h] was computed from the measurement of
-    t_{k-1}); the effect of that one-step delay is the Jacobi vs Gauss-Seidel difference of the in-process
-    loop. The exact tip also agrees with the project's fmpy master in Jacobi order within 1e-6 m (Mp = 0)."""
+    1 ms). It reads tau after the step, before q, dq are set, so the controller takes them as one step old
+    and predicts the joint state (input_delay_steps = -1, detected). Issue 14's targets: at 0 kg the tip
+    within 10 um of its reference (1.295 mm without the prediction), at 5 kg no worse than the uncompensated
+    Jacobi loop (51.19 mm). Its tip-error figures agree with flexarm.simulate's in-process loop within 5 %
+    when both couple the same way (Jacobi with the same compensation), and the exact tip agrees with the
+    project's fmpy master in Jacobi order within 1e-6 m (Mp = 0)."""
     pytest.importorskip("libcosimpy")
     from flexarm.control import ControllerSettings
     from flexarm.params import PAPER_ARM
@@ -110,18 +112,22 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
         tip = np.stack([run["tip_x"], run["tip_y"]], axis=1)
         m = len(tip)  # libcosim's time series drops the last sample
         assert m >= n - 1
-        loops = {c: simulate_closed_loop(PAPER_ARM, nominal, traj, ControllerSettings(), payload=payload, coupling=c)
-                 for c in ("jacobi", "gauss-seidel")}
-        cosim_max, cosim_rms = _max_rms(np.linalg.norm(tip - loops["jacobi"].tip_desired[:m], axis=1))
-        jac_max, jac_rms = _max_rms(loops["jacobi"].tip_error[:m])
-        gs_max, gs_rms = _max_rms(loops["gauss-seidel"].tip_error[:m])
+        loops = {name: simulate_closed_loop(PAPER_ARM, nominal, traj, ControllerSettings(), payload=payload,
+                                            coupling=coupling, compensate_delay=compensate)
+                 for name, coupling, compensate in (("compensated", "jacobi", True), ("jacobi", "jacobi", False),
+                                                    ("gauss-seidel", "gauss-seidel", False))}
+        cosim_max, cosim_rms = _max_rms(np.linalg.norm(tip - loops["compensated"].tip_desired[:m], axis=1))
+        figures = {name: _max_rms(loop.tip_error[:m]) for name, loop in loops.items()}
         lines.append(f"Mp = {payload:g} kg: tip error max / rms: libcosim {cosim_max:.4g} / {cosim_rms:.4g} m, "
-                     f"in-process Jacobi {jac_max:.4g} / {jac_rms:.4g} m, in-process Gauss-Seidel {gs_max:.4g} / "
-                     f"{gs_rms:.4g} m (delay effect x{jac_max / gs_max:.3g} on the max); "
-                     f"|tip libcosim - in-process Jacobi| max {np.abs(tip - loops['jacobi'].tip[:m]).max():.3g} m")
-        assert abs(cosim_max - jac_max) <= 0.05 * jac_max
-        assert abs(cosim_rms - jac_rms) <= 0.05 * jac_rms
+                     + ", ".join(f"in-process {name} {mx:.4g} / {rms:.4g} m" for name, (mx, rms) in figures.items())
+                     + f"; |tip libcosim - in-process compensated| max "
+                       f"{np.abs(tip - loops['compensated'].tip[:m]).max():.3g} m")
+        comp_max, comp_rms = figures["compensated"]
+        assert abs(cosim_max - comp_max) <= 0.05 * comp_max
+        assert abs(cosim_rms - comp_rms) <= 0.05 * comp_rms
+        assert cosim_max <= figures["jacobi"][0]  # no worse than without the prediction (5 kg: 51.19 mm)
         if payload == 0.0:
+            assert cosim_max < 10e-6  # issue 14's target; measured 0.315 um (Gauss-Seidel: 0.315 um)
             master = fmu_loop(str(built_fmus["plant"]["path"]), str(built_fmus["controller"]["path"]),
                               coupling="jacobi")
             assert master.completed

@@ -8,6 +8,14 @@ from xml.etree import ElementTree as ET
 
 from flexarm_fmu import interface
 
+MASTERS = ("<p>Masters: the same result under every co-simulation master. A master that exchanges every output "
+           "after the step (libcosim, SSP in libcosim, FMU containers in parallel mode, Jacobi order) reads tau "
+           "at t<sub>k</sub> while q, dq still hold the plant's outputs of t<sub>k-1</sub>. With "
+           "<code>input_delay_steps</code> = -1 (default) the controller detects this (tau read after doStep "
+           "before any input was set) and evaluates Eq. 8 on the joint state predicted for t<sub>k</sub> from "
+           "the nominal model and the torque the master last read; inputs set before tau is read (Gauss-Seidel) "
+           "are used as they are. 1 forces the prediction, 0 switches it off.</p>\n")
+
 PAPER_REFERENCE = ("Stable-inversion robust control of planar flexible-link manipulators: stage 1 (stable "
                    "inversion, Eqs. 1-7) and stage 2 (robust law Eq. 8, gains Eq. 30); arm of Table 1.")
 
@@ -24,7 +32,7 @@ def documentation(md: bytes, role: str, n_links: int, built_from: str) -> bytes:
         + "</td></tr>" for v in interface.variables(role, n_links))
     return (f"<!DOCTYPE html>\n<html><head><meta charset=\"utf-8\"><title>{name}</title></head><body>\n"
             f"<h1>{name}</h1>\n<p>{html.escape(root.get('description', ''))}</p>\n<p>{html.escape(built_from)}</p>\n"
-            f"<p>Reference: {html.escape(PAPER_REFERENCE)}</p>\n"
+            f"<p>Reference: {html.escape(PAPER_REFERENCE)}</p>\n" + (MASTERS if role == "controller" else "") +
             "<table border=\"1\"><tr><th>name</th><th>causality</th><th>variability</th><th>type</th><th>unit</th>"
             f"<th>start</th><th>description</th></tr>\n{rows}\n</table>\n"
             "<p>Requirements: the Python interpreter the FMU was built with (libpython, numpy, scipy, numba; "
