@@ -71,6 +71,17 @@ def test_model_description_content(built_fmus):
     assert float(svs["Kv"][1].find("Real").get("start")) == 76.0
 
 
+def test_binaries_only_for_the_tested_platform(built_fmus):
+    """pythonfmu also writes binaries/win64 (no libpython shim, run by no test): only linux64 ships, and the
+    documentation says so and what a user elsewhere does."""
+    for role in ("plant", "controller"):
+        with zipfile.ZipFile(built_fmus[role]["path"]) as z:
+            platforms = {n.split("/")[1] for n in z.namelist() if n.startswith("binaries/") and n.count("/") > 1}
+            doc = z.read("documentation/index.html").decode()
+        assert platforms == {"linux64"}, (role, platforms)
+        assert "Platforms: Linux x86-64 only" in doc and "WSL 2" in doc
+
+
 def test_plant_alone_with_zero_tau(built_fmus):
     from fmpy import simulate_fmu
     fmu = built_fmus["plant"]["path"]

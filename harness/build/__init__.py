@@ -10,7 +10,8 @@ Per FMU, one module per step:
 4. ``numba_cache``: the kernels compiled by running the staged slave (``flexarm_fmu.warmup``), shipped;
 5. pythonfmu's build, then ``model_description`` (units, dependencies, InitialUnknowns from the interface
    table), ``documentation``, ``shim`` (the libpython shim as ``binaries/linux64/<id>.so``, pythonfmu's
-   binary renamed ``<id>.pythonfmu.so``) and ``archive`` (GUID from the content, reproducible zip).
+   binary renamed ``<id>.pythonfmu.so``; binaries only for ``PLATFORMS``) and ``archive`` (GUID from the
+   content, reproducible zip).
 """
 
 from __future__ import annotations
@@ -41,6 +42,9 @@ from .trajectories import stage1_trajectory
 __all__ = ["build_fmus", "STEP_SIZE"]
 
 STEP_SIZE = 1e-3  # s: the FMUs' DefaultExperiment step, the communication step the controller is designed for
+# binaries/<platform> an FMU ships: those a test runs (fmpy, libcosim, the C host on Linux x86-64). pythonfmu
+# also writes win64, without the libpython shim and run by no test here, so it is left out.
+PLATFORMS = ("linux64",)
 
 
 def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTrajectory | None = None, *,
@@ -119,6 +123,8 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
                 so = f"binaries/linux64/{identifier}.so"
                 entries[f"binaries/linux64/{identifier}.pythonfmu.so"] = entries.pop(so)
                 entries[so] = binary.read_bytes()
+        for name in [n for n in entries if n.startswith("binaries/") and n.split("/")[1] not in PLATFORMS]:
+            del entries[name]
         # the numba caches are derived data (LLVM output is not byte-stable): left out of the GUID
         entries["modelDescription.xml"] = md
         guid = content_guid(entries, ignore=lambda name: "/__pycache__/" in name)

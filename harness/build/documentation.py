@@ -16,6 +16,11 @@ MASTERS = ("<p>Masters: the same result under every co-simulation master. A mast
            "the nominal model and the torque the master last read; inputs set before tau is read (Gauss-Seidel) "
            "are used as they are. 1 forces the prediction, 0 switches it off.</p>\n")
 
+PLATFORMS = ("<p>Platforms: Linux x86-64 only (<code>binaries/linux64</code>), the one platform the project's "
+             "tests run the FMUs on (fmpy, libcosim and a C host). On Windows or macOS, run the FMU in a Linux "
+             "environment (WSL 2, a container or a virtual machine) with the Python installation described "
+             "above; pythonfmu's Windows binary is left out because nothing tests it there.</p>\n")
+
 PAPER_REFERENCE = ("Stable-inversion robust control of planar flexible-link manipulators: stage 1 (stable "
                    "inversion, Eqs. 1-7) and stage 2 (robust law Eq. 8, gains Eq. 30); arm of Table 1.")
 
@@ -37,4 +42,5 @@ def documentation(md: bytes, role: str, n_links: int, built_from: str) -> bytes:
             f"<th>start</th><th>description</th></tr>\n{rows}\n</table>\n"
             "<p>Requirements: the Python interpreter the FMU was built with (libpython, numpy, scipy, numba; "
             "see resources/requirements.txt and resources/site_dirs.txt). Built with pythonfmu 0.7.0; the "
-            "linux64 binary is a shim that loads libpython for non-Python hosts.</p>\n</body></html>\n").encode()
+            "linux64 binary is a shim that loads libpython for non-Python hosts.</p>\n" + PLATFORMS +
+            "</body></html>\n").encode()
