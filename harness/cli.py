@@ -305,7 +305,8 @@ def cmd_build(args) -> int:
     """Both FMUs and the SSP of the loop into ``--out``."""
     from flexarm.trajectory import load_trajectory
 
-    from .build import build_fmus
+    from .build import PLATFORMS, STEP_SIZE, build_fmus
+    from .build.loop_fmu import build_loop_fmu
     from .ssp import write_ssp
 
     if args.trajectory:
@@ -326,6 +327,9 @@ def cmd_build(args) -> int:
         print(f"{r['path']}  guid {r['guid']}  vendored {r['package']}  ({r['seconds']:.1f} s)")
     ssp = write_ssp(built["plant"]["path"], built["controller"]["path"], Path(args.out) / "FlexArmLoop.ssp")
     print(f"{ssp}  (both FMUs, their connections and parameter values)")
+    loop = build_loop_fmu(args.out, built["plant"]["path"], built["controller"]["path"], nominal.n_links, STEP_SIZE,
+                          PLATFORMS)
+    print(f"{loop}  (plant and controller in one FMU, Gauss-Seidel inside)")
     print(f"trajectory {built['trajectory']}; total {built['seconds']:.1f} s")
     return 0
 
@@ -580,7 +584,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true")
     sim.set_defaults(func=cmd_simulate)
 
-    build = sub.add_parser("build", help="build FlexArmPlant.fmu, RobustController.fmu and FlexArmLoop.ssp")
+    build = sub.add_parser("build", help="build FlexArmPlant.fmu, RobustController.fmu, FlexArmLoop.ssp and "
+                                         "FlexArmLoop.fmu")
     build.add_argument("--out", default=DIST, help="output directory (default dist/)")
     add_arm_options(build, elements_default=None)
     build.add_argument("--payload", type=float, default=0.0, help="plant default payload_mass in kg (default 0)")

@@ -127,11 +127,11 @@ def test_guid_reproducible_and_content_derived(built_fmus, tmp_path):
         assert longer[role]["guid"] != built_fmus[role]["guid"]
 
 
-def test_build_command_writes_both_fmus_and_the_ssp(built_fmus, tmp_path, capsys):
+def test_build_command_writes_the_fmus_and_the_ssp(built_fmus, tmp_path, capsys):
     from harness.cli import main
     assert main(["build", "--out", str(tmp_path), "--cache", str(H.CACHE)]) == 0
     printed = capsys.readouterr().out
-    for name in ("FlexArmPlant.fmu", "RobustController.fmu", "FlexArmLoop.ssp"):
+    for name in ("FlexArmPlant.fmu", "RobustController.fmu", "FlexArmLoop.ssp", "FlexArmLoop.fmu"):
         assert (tmp_path / name).is_file() and str(tmp_path / name) in printed
     with zipfile.ZipFile(tmp_path / "FlexArmLoop.ssp") as z:
         names = set(z.namelist())

@@ -18,7 +18,7 @@ ALLOWED = {
     "flexarm": {"numpy", "scipy", "numba", "matplotlib"},
     "flexarm_fmu": {"numpy", "pythonfmu", "flexarm"},
     "harness": {"numpy", "fmpy", "pythonfmu", "dask", "distributed", "tqdm", "matplotlib", "pyarrow",
-                "libcosimpy", "flexarm", "flexarm_fmu"},
+                "libcosimpy", "fmu_manipulation_toolbox", "flexarm", "flexarm_fmu"},
 }
 
 

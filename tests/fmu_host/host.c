@@ -1,5 +1,6 @@
 /* host.c - minimal FMI 2.0 co-simulation master (C, no Python): plant + controller, Gauss-Seidel.
  * Usage: ./host <plant_unzip_dir> <controller_unzip_dir> [steps=1000] [h=0.001] [t0=0]
+ *        ./host --loop <loop_unzip_dir> [steps] [h] [t0]   (one FMU with outputs q[1..3], tip_x, tip_y: stepped)
  * Loads <dir>/binaries/linux64/<modelIdentifier>.so with dlopen(RTLD_NOW|RTLD_LOCAL).
  * build: gcc -O2 -Wall -o host host.c -ldl -I../shim
  */
@@ -60,7 +61,27 @@ static void load(Fmu *f, const char *dir, const char *name) {
     printf("loaded %s (%s, guid %s)\n", name, id, guid);
 }
 
+static int run_loop(int argc, char **argv) { /* the closed loop as one FMU (FlexArmLoop.fmu): step it */
+    int steps = argc > 3 ? atoi(argv[3]) : 1000; double h = argc > 4 ? atof(argv[4]) : 1e-3; double t0 = argc > 5 ? atof(argv[5]) : 0.0;
+    static Fmu L;
+    load(&L, argv[2], "loop");
+    fmi2ValueReference out[5] = {vr_of(&L, "q[1]"), vr_of(&L, "q[2]"), vr_of(&L, "q[3]"), vr_of(&L, "tip_x"),
+                                 vr_of(&L, "tip_y")};
+    CHECK(L.setup(L.c, fmi2False, 0.0, t0, fmi2True, t0 + steps * h));
+    CHECK(L.enter(L.c));
+    CHECK(L.exit_(L.c));
+    for (int n = 0; n < steps; n++) CHECK(L.step(L.c, t0 + n * h, h, fmi2True));
+    double y[5];
+    CHECK(L.getR(L.c, out, 5, y));
+    printf("FINAL %.17g %.17g %.17g %.17g %.17g\n", y[0], y[1], y[2], y[3], y[4]);
+    CHECK(L.term(L.c)); L.free_(L.c);
+    printf("OK %d steps\n", steps);
+    fflush(stdout);
+    return 0;
+}
+
 int main(int argc, char **argv) {
+    if (argc >= 3 && strcmp(argv[1], "--loop") == 0) return run_loop(argc, argv);
     if (argc < 3) { fprintf(stderr, "usage: %s plant_dir ctrl_dir [steps] [h]\n", argv[0]); return 1; }
     int steps = argc > 3 ? atoi(argv[3]) : 1000; double h = argc > 4 ? atof(argv[4]) : 1e-3; double t0 = argc > 5 ? atof(argv[5]) : 0.0;
     static Fmu P, C;
