@@ -394,7 +394,9 @@ def cmd_demo(args) -> int:
     from flexarm.simulate import VARIANTS, run_variant
     from flexarm.trajectory import save_trajectory
 
+    from .bench import loop_benchmark
     from .closed_loop import fmu_loop, loop_report, loop_trace
+    from .report import write_report
     from .ssp import write_ssp
 
     cmd_summary(args)
@@ -403,18 +405,19 @@ def cmd_demo(args) -> int:
     params = PAPER_ARM
     trajectory = build_trajectory(params, CircleTrajectory())
     save_trajectory(trajectory, out / "trajectory.npz")
-    plot_trajectory(trajectory, out / "plots")
-    rows = []
+    stage1_figures = plot_trajectory(trajectory, out / "plots")
+    rows, figures = [], {}
     for payload in (0.0, 5.0):
         for variant in VARIANTS:
             result = run_variant(variant, payload, trajectory, plant_params=params, extra_rest=args.rest)
-            plot_closed_loop(result, out / "plots", f"{variant}_{payload:g}kg")
+            figures[variant, payload] = plot_closed_loop(result, out / "plots", f"{variant}_{payload:g}kg")
             rows.append(_variant_metrics(result))
     plant, controller = _fmus(str(out))
     for payload in (0.0, 5.0):
         run = fmu_loop(plant, controller, payload)
         write_csv(str(out / f"fmu_result_{payload:g}kg.csv"), run.result)
-        plot_closed_loop(loop_trace(run), out / "plots", f"fmu_{payload:g}kg")
+        figures["robust, FMUs (fmpy master)", payload] = plot_closed_loop(loop_trace(run), out / "plots",
+                                                                          f"fmu_{payload:g}kg")
         rows.append({**loop_report(run, payload), "variant": "robust, FMUs (fmpy master)"})
     ssp = write_ssp(plant, controller, out / "FlexArmLoop.ssp")
     (out / "results.json").write_text(json.dumps(rows, indent=1))
@@ -424,7 +427,11 @@ def cmd_demo(args) -> int:
         f"window), Gauss-Seidel, h = 1 ms. Payload unknown to the controller.")
     (out / "results.md").write_text(table + "\n")
     print(table)
-    print(f"FMUs, {Path(ssp).name}, trajectory, results (results.md, results.json) and plots written to {out}/")
+    benchmark = loop_benchmark(plant, controller, repeats=1)
+    report = write_report(out / "report.html", rows, figures, stage1_figures, benchmark,
+                          notes=table.split("\n\n", 1)[1].strip())
+    print(f"FMUs, {Path(ssp).name}, trajectory, results (results.md, results.json, {report.name}) and plots written "
+          f"to {out}/")
     return 0
 
 
