@@ -10,6 +10,7 @@ inprocess``, ``build``).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
@@ -95,11 +96,14 @@ def _default_joints(n_links: int) -> list[float]:
     return [3 * (i + 1) / 10 for i in range(n_links)]  # 0.3, 0.6, 0.9, ... rad
 
 
-def _fmus(out=DIST) -> tuple[str, str]:
-    """The default FMUs in ``out``, built (or refreshed from the cache in out/cache) first."""
+def _fmus(out=DIST, fmi: int = 2) -> tuple[str, str]:
+    """The default FMUs in ``out`` (FMI 3.0: in ``out/fmi3``), built (or refreshed from the cache in out/cache)
+    first."""
     from .build import build_fmus
 
     built = build_fmus(out)
+    if fmi == 3:  # after the FMI 2.0 build, whose compiled kernels it reuses
+        built = build_fmus(Path(out) / "fmi3", cache_dir=Path(out) / "cache", fmi=3)
     return str(built["plant"]["path"]), str(built["controller"]["path"])
 
 
@@ -267,7 +271,7 @@ def _simulate_fmu(args) -> int:
     payload = float(starts["plant"].get("payload_mass", args.payload))
     step = float(starts.pop("step", args.step))
     coupling = starts.pop("coupling", args.coupling)
-    plant, controller = _fmus()
+    plant, controller = _fmus(fmi=args.fmi)
     # shown after 2 s of wall time, and only on a terminal
     bar = tqdm(unit=" s", desc="co-simulation", bar_format="{desc}: {n:.1f} s simulated [{elapsed}]", delay=2.0,
                disable=not sys.stdout.isatty())
@@ -294,7 +298,7 @@ def _simulate_fmu(args) -> int:
     if args.json:
         print(json.dumps(metrics))
     else:
-        print(f"FMU co-simulation ({coupling}, h = {step:g} s), payload {payload:g} kg: "
+        print(f"FMU co-simulation (FMI {args.fmi}.0, {coupling}, h = {step:g} s), payload {payload:g} kg: "
               f"tip error max {metrics['tip_error_max_m'] * 1e3:.4g} mm, rms {metrics['tip_error_rms_m'] * 1e3:.4g} "
               f"mm; joint error max " + ", ".join(f"{e:.3g}" for e in metrics["joint_error_max_rad"])
               + f" rad; {metrics['rtf']:.1f}x real time")
@@ -309,21 +313,24 @@ def cmd_build(args) -> int:
     from .build.loop_fmu import build_loop_fmu
     from .ssp import write_ssp
 
+    cache = args.cache or Path(args.out) / "cache"
     if args.trajectory:
         if args.duration is not None:
             raise ValueError("--duration chooses the stage-1 trajectory; --trajectory FILE gives it already")
         nominal = load_trajectory(args.trajectory).arm
         elements = args.elements if args.elements is not None else (nominal.n_elements or 2)
         plant_arm = nominal.replace(n_elements=elements, payload_mass=args.payload)
-        built = build_fmus(args.out, trajectory=args.trajectory, plant_arm=plant_arm, cache_dir=args.cache)
+        build = functools.partial(build_fmus, trajectory=args.trajectory, plant_arm=plant_arm, cache_dir=cache)
     else:
         nominal, circle, settings = arm_and_circle(args)
         if nominal.n_elements < 1:
             raise ValueError(f"--elements {nominal.n_elements} must be >= 1")
-        built = build_fmus(args.out, nominal, circle, plant_arm=nominal.replace(payload_mass=args.payload),
-                           cache_dir=args.cache, settings=settings)
-    for role in interface.ROLES:
-        r = built[role]
+        build = functools.partial(build_fmus, nominal=nominal, circle=circle,
+                                  plant_arm=nominal.replace(payload_mass=args.payload), cache_dir=cache,
+                                  settings=settings)
+    built = build(args.out)
+    fmi3 = build(Path(args.out) / "fmi3", fmi=3)  # after the FMI 2.0 build: it reuses its compiled kernels
+    for r in [built[role] for role in interface.ROLES] + [fmi3[role] for role in interface.ROLES]:
         print(f"{r['path']}  guid {r['guid']}  vendored {r['package']}  ({r['seconds']:.1f} s)")
     ssp = write_ssp(built["plant"]["path"], built["controller"]["path"], Path(args.out) / "FlexArmLoop.ssp")
     print(f"{ssp}  (both FMUs, their connections and parameter values)")
@@ -577,6 +584,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="fmu: both FMUs through the fmpy master (default); inprocess: the library loop")
     sim.add_argument("--step", type=float, default=1e-3, help="communication step (s), engine fmu")
     sim.add_argument("--coupling", choices=["gauss-seidel", "jacobi"], default="gauss-seidel")
+    sim.add_argument("--fmi", type=int, choices=[2, 3], default=2,
+                     help="engine fmu: the FMI 2.0 FMUs (dist/) or the FMI 3.0 ones (dist/fmi3/)")
     sim.add_argument("--out", metavar="DIR", help="engine fmu: results CSV (fmpy format) and metrics JSON")
     sim.add_argument("--payload", type=float, default=0.0, help="tip payload unknown to the controller (kg)")
     sim.add_argument("--variant", choices=["rigid", "feedforward", "robust"], default="robust")

@@ -1,4 +1,4 @@
-"""fmpy co-simulation master: FMI 2.0 co-simulation FMUs connected by variable name, fixed step.
+"""fmpy co-simulation master: FMI 2.0 or FMI 3.0 co-simulation FMUs connected by variable name, fixed step.
 
 Couplings at each communication point t_k (then every FMU steps from t_k to t_k + h):
 
@@ -32,6 +32,7 @@ from numpy.lib.recfunctions import unstructured_to_structured
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2True, fmi2ValueReference, fmi2Warning
+from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64
 
 from flexarm.loop import check_coupling
 
@@ -117,15 +118,25 @@ class _Instance:
         self.name = component.name
         self.description = read_model_description(component.path)
         self.variables = {v.name: v for v in self.description.modelVariables}
-        self.slave = FMU2Slave(guid=self.description.guid, unzipDirectory=extract(component.path),
-                               modelIdentifier=self.description.coSimulation.modelIdentifier,
-                               instanceName=component.name)
-        self.slave.instantiate(loggingOn=True, callbacks=fmi_log().callbacks)
+        # FMI 3.0 (fmpy's FMU3Slave; its messages go to fmpy's default logger, not to the result's log)
+        self.fmi3 = self.description.fmiVersion.startswith("3.")
+        slave_class = FMU3Slave if self.fmi3 else FMU2Slave
+        self.slave = slave_class(guid=self.description.guid, unzipDirectory=extract(component.path),
+                                 modelIdentifier=self.description.coSimulation.modelIdentifier,
+                                 instanceName=component.name)
+        if self.fmi3:
+            self.slave.instantiate(loggingOn=True)
+        else:
+            self.slave.instantiate(loggingOn=True, callbacks=fmi_log().callbacks)
         seen = len(fmi_log().messages)
         try:
-            self.slave.setupExperiment(startTime=start_time, stopTime=stop_time)
-            self._apply_start_values(component.start_values)
-            self.slave.enterInitializationMode()
+            if self.fmi3:
+                self._apply_start_values(component.start_values)
+                self.slave.enterInitializationMode(startTime=start_time, stopTime=stop_time)
+            else:
+                self.slave.setupExperiment(startTime=start_time, stopTime=stop_time)
+                self._apply_start_values(component.start_values)
+                self.slave.enterInitializationMode()
         except ValueError:
             self.slave.freeInstance()
             raise
@@ -144,18 +155,26 @@ class _Instance:
             variable = self.variables.get(name)
             if variable is None:
                 raise ValueError(f"{self.name} has no variable {name!r}")
-            kind, vr = variable.type, [variable.valueReference]
+            kind, vr = _FMI2_TYPES.get(variable.type, variable.type), [variable.valueReference]
             typed = _typed(value, kind)
             if typed is None:
                 raise ValueError(f"{self.name}.{name} = {value!r} is not a valid {kind} value")
-            {"Real": self.slave.setReal, "Integer": self.slave.setInteger, "Boolean": self.slave.setBoolean,
-             "String": self.slave.setString}[kind](vr, [typed])
+            if self.fmi3:
+                setters = {"Real": self.slave.setFloat64, "Integer": self.slave.setInt32,
+                           "Boolean": self.slave.setBoolean, "String": self.slave.setString}
+            else:
+                setters = {"Real": self.slave.setReal, "Integer": self.slave.setInteger,
+                           "Boolean": self.slave.setBoolean, "String": self.slave.setString}
+            setters[kind](vr, [typed])
 
     def free(self):
         try:
             self.slave.terminate()
         finally:
             self.slave.freeInstance()
+
+
+_FMI2_TYPES = {"Float64": "Real", "Int32": "Integer"}  # the FMI 3.0 types these FMUs use, by FMI 2.0 name
 
 
 class _FmiCallFailed(Exception):
@@ -180,7 +199,11 @@ class _Reader:
         self.vrs = (fmi2ValueReference * self.n)(*vrs)
         self.buffer = (fmi2Real * self.n)()
         self.values = np.ctypeslib.as_array(self.buffer)
-        self.get_real = instance.slave.dll.fmi2GetReal
+        if instance.fmi3:
+            get_float64 = instance.slave.dll.fmi3GetFloat64
+            self.get_real = lambda component, vrs, n, buffer: get_float64(component, vrs, n, buffer, n)
+        else:
+            self.get_real = instance.slave.dll.fmi2GetReal
 
     def read(self):
         status = self.get_real(self.instance.slave.component, self.vrs, self.n, self.buffer)
@@ -204,7 +227,11 @@ class _Writer:
             self.picks = np.array(picks)
             self.buffer = (fmi2Real * self.n)()
             self.values = np.ctypeslib.as_array(self.buffer)
-        self.set_real = target.slave.dll.fmi2SetReal
+        if target.fmi3:
+            set_float64 = target.slave.dll.fmi3SetFloat64
+            self.set_real = lambda component, vrs, n, buffer: set_float64(component, vrs, n, buffer, n)
+        else:
+            self.set_real = target.slave.dll.fmi2SetReal
 
     def write(self):
         if self.picks is not None:
@@ -212,6 +239,14 @@ class _Writer:
         status = self.set_real(self.target.slave.component, self.vrs, self.n, self.buffer)
         if status > fmi2Warning:
             raise _FmiCallFailed(self.target.name, "fmi2SetReal", status)
+
+
+def _fmi3_do_step(slave):
+    """fmi3DoStep called like fmi2DoStep(component, t, h, noSetFMUStatePriorToCurrentPoint)."""
+    do_step = slave.dll.fmi3DoStep
+    flags = [fmi3Boolean() for _ in range(3)]
+    last = fmi3Float64()
+    return lambda component, t, h, no_set: do_step(component, t, h, fmi3Boolean(True), *map(byref, flags), byref(last))
 
 
 def simulate_system(components: list[Component], connections, step: float = 1e-3, start_time=None,
@@ -292,7 +327,8 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
                 instance.slave.exitInitializationMode()
         except (_FmiCallFailed, FMICallException) as exc:
             raise ValueError(f"initialisation failed: {exc}") from exc
-        do_steps = [(inst, inst.slave.dll.fmi2DoStep, inst.slave.component) for inst in order]
+        do_steps = [(inst, _fmi3_do_step(inst.slave) if inst.fmi3 else inst.slave.dll.fmi2DoStep, inst.slave.component)
+                    for inst in order]
         wall = _time.perf_counter()
         k = 0
         try:

@@ -131,7 +131,8 @@ def test_build_command_writes_the_fmus_and_the_ssp(built_fmus, tmp_path, capsys)
     from harness.cli import main
     assert main(["build", "--out", str(tmp_path), "--cache", str(H.CACHE)]) == 0
     printed = capsys.readouterr().out
-    for name in ("FlexArmPlant.fmu", "RobustController.fmu", "FlexArmLoop.ssp", "FlexArmLoop.fmu"):
+    for name in ("FlexArmPlant.fmu", "RobustController.fmu", "FlexArmLoop.ssp", "FlexArmLoop.fmu",
+                 "fmi3/FlexArmPlant.fmu", "fmi3/RobustController.fmu"):
         assert (tmp_path / name).is_file() and str(tmp_path / name) in printed
     with zipfile.ZipFile(tmp_path / "FlexArmLoop.ssp") as z:
         names = set(z.namelist())

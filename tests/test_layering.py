@@ -16,9 +16,9 @@ PACKAGES = {name: Path(module.__file__).parent for name, module in
 # third-party packages each layer may use (the standard library is always allowed)
 ALLOWED = {
     "flexarm": {"numpy", "scipy", "numba", "matplotlib"},
-    "flexarm_fmu": {"numpy", "pythonfmu", "flexarm"},
+    "flexarm_fmu": {"numpy", "pythonfmu", "pythonfmu3", "flexarm"},
     "harness": {"numpy", "fmpy", "pythonfmu", "dask", "distributed", "tqdm", "matplotlib", "pyarrow",
-                "libcosimpy", "fmu_manipulation_toolbox", "flexarm", "flexarm_fmu"},
+                "libcosimpy", "fmu_manipulation_toolbox", "pythonfmu3", "flexarm", "flexarm_fmu"},
 }
 
 

@@ -30,7 +30,7 @@ from flexarm.reference import CircleTrajectory
 from flexarm.trajectory import load_trajectory
 from flexarm_fmu.interface import COMPONENTS, ROLES
 
-from . import numba_cache
+from . import fmi3, numba_cache
 from .archive import content_guid, read_zip, write_zip
 from .documentation import documentation
 from .model_description import PLACEHOLDER_GUID, complete
@@ -49,7 +49,7 @@ PLATFORMS = ("linux64",)
 
 def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTrajectory | None = None, *,
                trajectory=None, plant_arm: ArmParameters | None = None, cache_dir=None, library_dir=None,
-               which=ROLES, shim: bool = True, settings=None) -> dict:
+               which=ROLES, shim: bool = True, settings=None, fmi: int = 2) -> dict:
     """Build FlexArmPlant.fmu and RobustController.fmu into ``out_dir``.
 
     The controller bakes in the stage-1 trajectory of ``nominal`` (default ``PAPER_ARM`` without payload)
@@ -57,7 +57,9 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     the nominal model). ``plant_arm``: the plant FMU's default parameters (default: the nominal arm); it
     starts at rest at the trajectory's first joint angles. ``cache_dir`` (default ``out_dir/cache``) keeps
     the trajectory and the compiled kernels between builds; ``library_dir``: the flexarm sources to vendor
-    (default: the installed package); ``settings``: the stage-1 ``InversionSettings`` (default ones).
+    (default: the installed package); ``settings``: the stage-1 ``InversionSettings`` (default ones);
+    ``fmi``: 2, or 3 for the FMI 3.0 versions (``harness.build.fmi3``; they reuse the kernels an FMI 2.0 build
+    of the same sources compiled into ``cache_dir``).
 
     Returns {"plant": {...}, "controller": {...}, "trajectory": path, "seconds": s}, each FMU's entry with
     path, guid, package (the vendored library's name), seconds and warm_seconds (numba)."""
@@ -85,13 +87,13 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     result = {"trajectory": trajectory}
     for role in which:
         result[role] = _build_one(role, out_dir, {**config, **extra[role]}, dirs, cache_dir,
-                                  trajectory if role == "controller" else None, shim)
+                                  trajectory if role == "controller" else None, shim, fmi)
     result["seconds"] = time.perf_counter() - start
     return result
 
 
 def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Path, trajectory: Path | None,
-               shim: bool) -> dict:
+               shim: bool, fmi: int = 2) -> dict:
     start = time.perf_counter()
     n_links = len(config["arm"]["lengths"])
     with tempfile.TemporaryDirectory(prefix=f"flexarm_fmu_{role}_") as tmp:
@@ -102,6 +104,15 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         if trajectory is not None:
             files.append(Path(shutil.copyfile(trajectory, staging / config["trajectory"])))
         files += _host_requirements(staging)
+        built_from = (f"Built from flexarm {config['flexarm_version']}, vendored as {staged['library']}; "
+                      f"trajectory window [{config['start_time']}, {config['stop_time']}] s, "
+                      f"{n_links} links, n_elements = {config['arm']['n_elements']}.")
+        if fmi == 3:
+            files += fmi3.prepare(staging, staged, dirs, cache_dir)
+            files = [f for f in files if f.exists()]  # the FMI 2.0 package directory was renamed
+            with _importing_from(staging, staged):
+                built = fmi3.package(role, staging, staged, files, Path(tmp), out_dir, n_links, built_from)
+            return {**built, "seconds": time.perf_counter() - start, "warm_seconds": 0.0}
         warm_seconds = numba_cache.warm(staging, staged, cache_dir)
         with _importing_from(staging, staged):
             from pythonfmu.builder import FmuBuilder
@@ -111,10 +122,7 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         entries = read_zip(fmu)
         identifier = COMPONENTS[role].model_identifier
         md = complete(entries["modelDescription.xml"], role, n_links)
-        entries["documentation/index.html"] = documentation(
-            md, role, n_links, f"Built from flexarm {config['flexarm_version']}, vendored as {staged['library']}; "
-            f"trajectory window [{config['start_time']}, {config['stop_time']}] s, "
-            f"{n_links} links, n_elements = {config['arm']['n_elements']}.")
+        entries["documentation/index.html"] = documentation(md, role, n_links, built_from)
         for f in numba_cache.compiled(staging, staged):
             entries[f"resources/{staged['library']}/__pycache__/{f.name}"] = f.read_bytes()
         if shim:

@@ -14,12 +14,20 @@ MASTERS = ("<p>Masters: the same result under every co-simulation master. A mast
            "<code>input_delay_steps</code> = -1 (default) the controller detects this (tau read after doStep "
            "before any input was set) and evaluates Eq. 8 on the joint state predicted for t<sub>k</sub> from "
            "the nominal model and the torque the master last read; inputs set before tau is read (Gauss-Seidel) "
-           "are used as they are. 1 forces the prediction, 0 switches it off.</p>\n")
+           "are used as they are. 1 forces the prediction, 0 switches it off. A master that sets the inputs of "
+           "the next instant before stepping the controller (a sequential FMU container) looks the same and "
+           "needs 0: with -1 the loop then diverges.</p>\n")
 
 PLATFORMS = ("<p>Platforms: Linux x86-64 only (<code>binaries/linux64</code>), the one platform the project's "
              "tests run the FMUs on (fmpy, libcosim and a C host). On Windows or macOS, run the FMU in a Linux "
              "environment (WSL 2, a container or a virtual machine) with the Python installation described "
              "above; pythonfmu's Windows binary is left out because nothing tests it there.</p>\n")
+
+FMI3_REQUIREMENTS = ("FMI 3.0 co-simulation, built with pythonfmu3 0.3.4 around the same slave as the FMI 2.0 FMU; "
+                     "arrays are scalar variables (q[1], q[2], ...) as in FMI 2.0. Platforms: Linux x86-64 only "
+                     "(binaries/x86_64-linux), tested in Python hosts (fmpy); its binary has no libpython shim, so a "
+                     "non-Python host must load libpython with global symbols first (e.g. LD_PRELOAD); on Windows "
+                     "or macOS use a Linux environment (WSL 2, a container or a virtual machine).</p>\n")
 
 PAPER_REFERENCE = ("Stable-inversion robust control of planar flexible-link manipulators: stage 1 (stable "
                    "inversion, Eqs. 1-7) and stage 2 (robust law Eq. 8, gains Eq. 30); arm of Table 1.")
@@ -28,7 +36,8 @@ PAPER_REFERENCE = ("Stable-inversion robust control of planar flexible-link mani
 def documentation(md: bytes, role: str, n_links: int, built_from: str) -> bytes:
     root = ET.fromstring(md)
     name = root.find("CoSimulation").get("modelIdentifier")
-    starts = {sv.get("name"): next(iter(sv)).get("start", "") for sv in root.find("ModelVariables")}
+    fmi3 = root.get("fmiVersion") == "3.0"  # FMI 3.0 keeps the start on the variable element itself
+    starts = {sv.get("name"): (sv if fmi3 else next(iter(sv))).get("start", "") for sv in root.find("ModelVariables")}
     rows = "\n".join(
         f"<tr><td><code>{html.escape(v.name)}</code></td><td>{v.signal.causality}</td>"
         f"<td>{v.signal.variability}</td><td>{v.signal.type}</td><td>{html.escape(v.signal.unit)}</td>"
@@ -41,6 +50,7 @@ def documentation(md: bytes, role: str, n_links: int, built_from: str) -> bytes:
             "<table border=\"1\"><tr><th>name</th><th>causality</th><th>variability</th><th>type</th><th>unit</th>"
             f"<th>start</th><th>description</th></tr>\n{rows}\n</table>\n"
             "<p>Requirements: the Python interpreter the FMU was built with (libpython, numpy, scipy, numba; "
-            "see resources/requirements.txt and resources/site_dirs.txt). Built with pythonfmu 0.7.0; the "
-            "linux64 binary is a shim that loads libpython for non-Python hosts.</p>\n" + PLATFORMS +
+            "see resources/requirements.txt and resources/site_dirs.txt). "
+            + (FMI3_REQUIREMENTS if fmi3 else "Built with pythonfmu 0.7.0; the linux64 binary is a shim that loads "
+               "libpython for non-Python hosts.</p>\n" + PLATFORMS) +
             "</body></html>\n").encode()

@@ -1,0 +1,128 @@
+"""The flexarm slaves as FMI 3.0 co-simulation slaves (pythonfmu3), without a second copy of them.
+
+:func:`adapter` returns a ``pythonfmu3.Fmi3Slave`` subclass that holds an instance of the FMI 2.0 slave class
+(``glue.FlexarmSlave`` subclass: plant or controller, unchanged) and forwards every call to it: the same
+variables in the same order (so the same value references), Float64/Int32/Boolean/String for
+Real/Integer/Boolean/String, every array element a scalar variable as in FMI 2.0 (``q[1]``, ``q[2]``, ...),
+plus the independent variable ``time`` that FMI 3.0 requires (pythonfmu3 0.3.4 writes none), registered
+last. Log messages of the inner slave reach the host through this slave's logger; a doStep the inner slave
+refuses returns the status it logged (error), not pythonfmu3's default discard.
+"""
+
+from __future__ import annotations
+
+from pythonfmu3 import Fmi3Causality, Fmi3Slave, Fmi3Status, Fmi3Variability
+from pythonfmu3 import variables as fmi3_variables
+from pythonfmu3.default_experiment import DefaultExperiment
+from pythonfmu3.fmi3slave import Fmi3StepResult
+
+from . import interface
+from .runtime import load_slave
+
+_TYPES = {"Real": fmi3_variables.Float64, "Integer": fmi3_variables.Int32, "Boolean": fmi3_variables.Boolean,
+          "String": fmi3_variables.String}
+
+
+def adapter(resources: str, config: dict) -> type:
+    """The FMI 3.0 slave class around the FMI 2.0 slave of the FMU whose resources are ``resources``."""
+    inner_class = load_slave(resources, config)
+
+    class Fmi3Adapter(Fmi3Slave):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.slave = inner_class(instance_name=kwargs["instance_name"], resources=kwargs.get("resources"))
+            self.slave.log = self._log_from_slave
+            component = interface.COMPONENTS[self.slave.ROLE]
+            self.modelName = component.model_identifier
+            self.author, self.description = self.slave.author, self.slave.description
+            build = self.slave.build
+            self.default_experiment = DefaultExperiment(start_time=build["start_time"], stop_time=build["stop_time"],
+                                                        step_size=build["step_size"])
+            self.time = float(build["start_time"])
+            for vr in sorted(self.slave._variables):
+                v = self.slave._variables[vr]
+                variable = _TYPES[v.signal.type](v.name, causality=Fmi3Causality[v.signal.causality],
+                                                 variability=Fmi3Variability[v.signal.variability],
+                                                 description=v.description, getter=lambda: None)
+                self.register_variable(variable)
+                if variable.value_reference != vr:
+                    raise RuntimeError(f"{v.name}: FMI 3.0 value reference {variable.value_reference} != {vr}")
+            self.time_vr = len(self.vars)
+            self.register_variable(fmi3_variables.Float64("time", causality=Fmi3Causality.independent,
+                                                          variability=Fmi3Variability.continuous,
+                                                          getter=lambda: self.time))
+            self._worst = Fmi3Status.ok
+
+        def _log_from_slave(self, msg, status=Fmi3Status.ok, category=None, debug=False):
+            status = Fmi3Status(int(status))
+            self._worst = max(self._worst, status)
+            self.log(msg, status, category, debug)
+
+        # ------------------------------------------------------------------------ values
+        def get_float64(self, vrs):
+            if self.time_vr in vrs:
+                return [self.time if vr == self.time_vr else self.slave.get_real([vr])[0] for vr in vrs]
+            return self.slave.get_real(vrs)
+
+        def set_float64(self, vrs, values):
+            self.slave.set_real(vrs, values)
+
+        def get_int32(self, vrs):
+            return self.slave.get_integer(vrs)
+
+        def set_int32(self, vrs, values):
+            self.slave.set_integer(vrs, values)
+
+        def get_boolean(self, vrs):
+            return self.slave.get_boolean(vrs)
+
+        def set_boolean(self, vrs, values):
+            self.slave.set_boolean(vrs, values)
+
+        def get_string(self, vrs):
+            return self.slave.get_string(vrs)
+
+        def set_string(self, vrs, values):
+            self.slave.set_string(vrs, values)
+
+        # ------------------------------------------------------------------------ life cycle
+        def enter_initialization_mode(self):
+            # FMI 3.0 passes the start time to fmi3EnterInitializationMode; pythonfmu3 calls setup_experiment
+            # with it first
+            return self.slave.enter_initialization_mode()
+
+        def setup_experiment(self, start_time):
+            self.time = float(start_time)
+            return self.slave.setup_experiment(start_time, None, None)
+
+        def exit_initialization_mode(self):
+            return self.slave.exit_initialization_mode()
+
+        def do_step(self, current_time, step_size):
+            self._worst = Fmi3Status.ok
+            ok = self.slave.do_step(current_time, step_size)
+            if ok:
+                self.time = float(current_time) + float(step_size)
+                return Fmi3StepResult()
+            return Fmi3StepResult(status=max(self._worst, Fmi3Status.discard))
+
+        def terminate(self):
+            return self.slave.terminate()
+
+        # ------------------------------------------------------------------------ state
+        def _get_fmu_state(self):
+            return {"slave": self.slave._get_fmu_state(), "time": self.time}
+
+        def _set_fmu_state(self, state):
+            self.slave._set_fmu_state(state["slave"])
+            self.time = state["time"]
+
+        @staticmethod
+        def _fmu_state_to_bytes(state):
+            return inner_class._fmu_state_to_bytes(state)
+
+        @staticmethod
+        def _fmu_state_from_bytes(data):
+            return inner_class._fmu_state_from_bytes(data)
+
+    return Fmi3Adapter

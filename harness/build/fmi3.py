@@ -1,0 +1,125 @@
+"""The FMI 3.0 co-simulation versions of the two FMUs (pythonfmu3 0.3.4), from the same staged resources.
+
+Per FMU, after ``staging`` laid out the same vendored packages as for FMI 2.0:
+
+1. the entry module's text is ``flexarm_fmu/entry3.py`` (pythonfmu3 finds the slave class by reading it),
+   ``flexarm_fmu/fmi3.py`` (the adapter around the unchanged FMI 2.0 slave) joins the vendored package and
+   pythonfmu's Python files are vendored too (the FMI 2.0 slave classes derive from ``pythonfmu.Fmi2Slave``);
+2. the numba kernels are those the FMI 2.0 build of the same sources compiled (same vendored library name);
+3. pythonfmu3's build, then the model description completed like the FMI 2.0 one (units and their
+   UnitDefinitions, ModelStructure with the outputs' dependencies as value references, InitialUnknowns),
+   binaries only for ``PLATFORMS_FMI3`` and the instantiation token derived from the content.
+
+Arrays stay scalar variables (``q[1]``, ``q[2]``, ...), exactly as in FMI 2.0, so a model built for one
+version connects to the other by the same names.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+from flexarm_fmu import interface
+from flexarm_fmu.runtime import BUILD_CONFIG, FIXED_MTIME
+
+from .archive import content_guid, read_zip, write_zip
+from .documentation import documentation
+from .sources import FMU_PACKAGE
+
+PLATFORMS_FMI3 = ("x86_64-linux",)  # the platform a test runs them on; pythonfmu3 also ships x86_64-windows
+PLACEHOLDER_TOKEN = "{00000000-0000-0000-0000-000000000000}"
+SCHEMA_ORDER = ["CoSimulation", "ModelExchange", "UnitDefinitions", "TypeDefinitions", "LogCategories",
+                "DefaultExperiment", "ModelVariables", "ModelStructure"]
+
+
+def prepare(staging: Path, staged: dict, dirs: dict, cache_dir: Path) -> list[Path]:
+    """Turn FMI 2.0 staged resources into FMI 3.0 ones (steps 1-2), in place: ``staged`` then names the FMI 3.0
+    entry module and FMU package (``_fmi3`` appended: an FMI 2.0 and an FMI 3.0 FMU of the same sources may
+    share a process, and its module cache); returns the extra project files."""
+    fmu_package = staging / staged["fmu"]
+    staged["fmu"] += "_fmi3"
+    fmu_package.rename(staging / staged["fmu"])
+    staged["script"].unlink()
+    staged["entry"] += "_fmi3"
+    staged["script"] = Path(shutil.copyfile(dirs[FMU_PACKAGE] / "entry3.py", staging / f"{staged['entry']}.py"))
+    adapter = Path(shutil.copyfile(dirs[FMU_PACKAGE] / "fmi3.py", staging / staged["fmu"] / "fmi3.py"))
+    config_file = staging / BUILD_CONFIG
+    config = json.loads(config_file.read_text())
+    config["packages"]["fmu"] = staged["fmu"]
+    config_file.write_text(json.dumps(config, indent=1, sort_keys=True) + "\n")
+    import pythonfmu
+    vendored = staging / "pythonfmu"
+    vendored.mkdir()
+    for source in Path(pythonfmu.__file__).parent.glob("*.py"):
+        shutil.copyfile(source, vendored / source.name)
+    for f in [staged["script"], adapter, config_file, *vendored.iterdir()]:
+        os.utime(f, (FIXED_MTIME, FIXED_MTIME))
+    compiled = Path(cache_dir) / "numba" / staged["library"]
+    if compiled.is_dir():
+        shutil.copytree(compiled, staging / staged["library"] / "__pycache__", dirs_exist_ok=True)
+    return [vendored, staging / staged["fmu"]]
+
+
+def package(role: str, staging: Path, staged: dict, files: list, tmp: Path, out_dir: Path, n_links: int,
+            built_from: str) -> dict:
+    """pythonfmu3's build of the prepared resources and the finished FMU in ``out_dir`` (step 3)."""
+    from pythonfmu3.builder import FmuBuilder
+
+    fmu = FmuBuilder.build_FMU(staged["script"], dest=tmp / "out3", project_files=files,
+                               canGetAndSetFMUState=True, canSerializeFMUState=True)
+    entries = read_zip(fmu)
+    for name in [n for n in entries if n.startswith("binaries/") and n.split("/")[1] not in PLATFORMS_FMI3]:
+        del entries[name]
+    md = complete(entries["modelDescription.xml"], role, n_links)
+    entries["documentation/index.html"] = documentation(md, role, n_links, built_from)
+    for f in sorted((staging / staged["library"] / "__pycache__").glob("*.nb[ic]")):
+        entries[f"resources/{staged['library']}/__pycache__/{f.name}"] = f.read_bytes()
+    entries["modelDescription.xml"] = md
+    token = content_guid(entries, ignore=lambda name: "/__pycache__/" in name)
+    entries["modelDescription.xml"] = md.replace(PLACEHOLDER_TOKEN.encode(), token.encode())
+    out_dir.mkdir(parents=True, exist_ok=True)
+    target = out_dir / interface.COMPONENTS[role].fmu_name
+    write_zip(target, entries)
+    return {"path": target, "guid": token, "package": staged["library"]}
+
+
+def complete(md: bytes, role: str, n_links: int) -> bytes:
+    """pythonfmu3's model description with units, UnitDefinitions, dependencies and InitialUnknowns from
+    the interface table, no generation date and a placeholder instantiation token."""
+    root = ET.fromstring(md)
+    root.attrib.pop("generationDateAndTime", None)
+    root.set("instantiationToken", PLACEHOLDER_TOKEN)
+    root.set("generationTool", "pythonfmu3 0.3.4 + flexarm-fmu (harness.build.fmi3)")
+    table = {v.name: v for v in interface.variables(role, n_links)}
+    written = {sv.get("name"): sv for sv in root.find("ModelVariables")}
+    if set(written) != set(table) | {"time"}:
+        raise ValueError(f"{role} FMI 3.0 variables {sorted(written)} differ from the interface table")
+    vr = {name: sv.get("valueReference") for name, sv in written.items()}
+    units = set()
+    for name, v in table.items():
+        if v.signal.type == "Real" and v.signal.unit:
+            written[name].set("unit", v.signal.unit)
+            units.add(v.signal.unit)
+    for old in root.findall("UnitDefinitions") + root.findall("ModelStructure"):
+        root.remove(old)
+    if units:
+        definitions = ET.SubElement(root, "UnitDefinitions")
+        for unit in sorted(units):
+            ET.SubElement(definitions, "Unit", name=unit)
+    structure = ET.SubElement(root, "ModelStructure")
+    outputs = [v for v in table.values() if v.signal.causality == "output"]
+    for v in outputs:
+        inputs = [u.name for u in table.values() if u.signal.name in v.signal.depends_on and u.signal.causality == "input"]
+        ET.SubElement(structure, "Output", valueReference=vr[v.name],
+                      dependencies=" ".join(vr[name] for name in inputs))
+    for v in outputs:
+        ET.SubElement(structure, "InitialUnknown", valueReference=vr[v.name])
+    children = sorted(root, key=lambda e: SCHEMA_ORDER.index(e.tag) if e.tag in SCHEMA_ORDER else len(SCHEMA_ORDER))
+    for child in list(root):
+        root.remove(child)
+    root.extend(children)
+    ET.indent(root, "  ")
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)

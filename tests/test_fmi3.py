@@ -1,0 +1,127 @@
+"""The FMI 3.0 versions of both FMUs (pythonfmu3, harness.build.fmi3): validation, interface, the loop against
+the FMI 2.0 loop, FMU state, bad input."""
+import zipfile
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+
+import fmuhelp as H
+from harness.closed_loop import fmu_loop
+
+STOP = -0.5 + 1.5  # first 1.5 s of the window
+MESSAGES = []
+
+
+@pytest.fixture(scope="module")
+def fmi3_fmus(built_fmus, tmp_path_factory):
+    """Built after the session's FMI 2.0 build, whose compiled kernels they reuse (same cache)."""
+    return H.build(tmp_path_factory.mktemp("fmi3"), fmi=3)
+
+
+def _slave(fmu, name):
+    from fmpy import extract, read_model_description
+    from fmpy.fmi3 import FMU3Slave
+    d = extract(str(fmu))
+    md = read_model_description(d)
+    s = FMU3Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    s.instantiate(loggingOn=True, logMessage=_log)
+    return s, {v.name: v.valueReference for v in md.modelVariables}
+
+
+def _log(env, status, category, message):
+    MESSAGES.append((int(status), message.decode(errors="replace")))
+
+
+def test_fmi3_fmus_validate_and_declare_units_dependencies_and_time(fmi3_fmus):
+    from fmpy.validation import validate_fmu
+    for role in ("plant", "controller"):
+        path = fmi3_fmus[role]["path"]
+        assert validate_fmu(str(path)) == []
+        with zipfile.ZipFile(path) as z:
+            root = ET.fromstring(z.read("modelDescription.xml"))
+            platforms = {n.split("/")[1] for n in z.namelist() if n.startswith("binaries/") and n.count("/") > 1}
+        assert root.get("fmiVersion") == "3.0" and platforms == {"x86_64-linux"}
+        variables = {sv.get("name"): sv for sv in root.find("ModelVariables")}
+        assert variables["time"].get("causality") == "independent"
+        assert variables["q[1]"].tag == "Float64" and variables["q[1]"].get("unit") == "rad"  # scalars, as FMI 2.0
+        assert {u.get("name") for u in root.find("UnitDefinitions")} >= {"rad", "rad/s", "N.m"}
+    root = ET.fromstring(zipfile.ZipFile(fmi3_fmus["controller"]["path"]).read("modelDescription.xml"))
+    vr = {sv.get("name"): sv.get("valueReference") for sv in root.find("ModelVariables")}
+    deps = {o.get("valueReference"): o.get("dependencies") for o in root.find("ModelStructure").iter("Output")}
+    assert sorted(deps[vr["tau[1]"]].split()) == sorted(vr[n] for n in H.Q + H.DQ)
+    assert deps[vr["tip_ref_x"]] == ""
+
+
+@pytest.mark.parametrize("coupling", ["gauss-seidel", "jacobi"])
+def test_fmi3_loop_matches_the_fmi2_loop(fmi3_fmus, built_fmus, coupling):
+    """The fmpy master runs the FMI 3.0 pair (FMU3Slave): the same slaves, so the same numbers (measured
+    0.0 m difference on every signal; the issue's bound is 1e-12 m)."""
+    three = fmu_loop(fmi3_fmus["plant"]["path"], fmi3_fmus["controller"]["path"], stop_time=STOP, coupling=coupling)
+    two = fmu_loop(built_fmus["plant"]["path"], built_fmus["controller"]["path"], stop_time=STOP, coupling=coupling)
+    assert three.completed and len(three.result) == len(two.result) == 1501
+    diff = max(np.abs(three.result[k] - two.result[k]).max() for k in two.result.dtype.names)
+    assert diff < 1e-12
+
+
+def test_fmi3_state_get_set_and_serialize(fmi3_fmus):
+    P, pv = _slave(fmi3_fmus["plant"]["path"], "p3-state")
+    C, cv = _slave(fmi3_fmus["controller"]["path"], "c3-state")
+    for s in (P, C):
+        s.enterInitializationMode(startTime=-0.5)
+        s.exitInitializationMode()
+    y_vrs, u_vrs = [pv[x] for x in H.Q + H.DQ], [cv[x] for x in H.Q + H.DQ]
+
+    def drive(t0, n, h=1e-3):
+        out = []
+        for k in range(n):
+            y = P.getFloat64(y_vrs)
+            C.setFloat64(u_vrs, y)
+            tau = C.getFloat64([cv[x] for x in H.TAU])
+            P.setFloat64([pv[x] for x in H.TAU], tau)
+            P.doStep(t0 + k * h, h)
+            C.doStep(t0 + k * h, h)
+            out.append(y + tau)
+        return t0 + n * h, np.array(out)
+
+    t1, _ = drive(-0.5, 600)
+    sp, sc = P.getFMUState(), C.getFMUState()
+    _, a = drive(t1, 200)
+    P.setFMUState(sp)
+    C.setFMUState(sc)
+    _, b = drive(t1, 200)
+    assert np.array_equal(a, b)
+    P.setFMUState(P.deserializeFMUState(P.serializeFMUState(sp)))
+    C.setFMUState(C.deserializeFMUState(C.serializeFMUState(sc)))
+    _, c = drive(t1, 200)
+    assert np.array_equal(a, c)
+    for s in (P, C):
+        s.terminate()
+        s.freeInstance()
+
+
+def test_fmi3_bad_input(fmi3_fmus):
+    """A refused parameter is logged with its name and value (pythonfmu3 0.3.4 gives setters no status of
+    their own: fmi3SetFloat64 returns OK) and the next doStep returns fmi3Error; a NaN torque makes the
+    plant's doStep return fmi3Error naming it."""
+    from fmpy.fmi1 import FMICallException
+    C, cv = _slave(fmi3_fmus["controller"]["path"], "c3-bad")
+    C.enterInitializationMode(startTime=-0.5)
+    C.exitInitializationMode()
+    mark = len(MESSAGES)
+    C.setFloat64([cv["Kp"]], [-5.0])
+    assert any(status == 3 and "Kp = -5.0" in m and "rejected" in m for status, m in MESSAGES[mark:]), MESSAGES[mark:]
+    with pytest.raises(FMICallException) as refused:
+        C.doStep(-0.5, 1e-3)
+    assert refused.value.status == 3
+    P, pv = _slave(fmi3_fmus["plant"]["path"], "p3-bad")
+    P.enterInitializationMode(startTime=-0.5)
+    P.exitInitializationMode()
+    mark = len(MESSAGES)
+    P.setFloat64([pv["tau[2]"]], [float("nan")])
+    with pytest.raises(FMICallException) as refused:
+        P.doStep(-0.5, 1e-3)
+    assert refused.value.status == 3
+    assert any("tau[2]" in m and "nan" in m for _, m in MESSAGES[mark:]), MESSAGES[mark:]
+    for s in (C, P):
+        s.freeInstance()
