@@ -88,6 +88,7 @@ VALUE_RULES = {
     "elements": (f"an integer in [1, {MAX_ELEMENTS}] (the limit of elements per link)",
                  lambda v: 1 <= v <= MAX_ELEMENTS),
     "geometry": (" or ".join(map(repr, GEOMETRIES)), lambda v: v in GEOMETRIES),
+    "delay": ("-1 (detect), 0 or 1", lambda v: v in (-1, 0, 1)),
 }
 
 
@@ -163,6 +164,9 @@ CONTROLLER = (
             "s", rule="finite"),
     _scalar("feedforward_lead", "Real", "parameter", "fixed", "feedforward read ahead of the sampling instant "
             "(default half the DefaultExperiment step, as flexarm.simulate)", "s", rule=">=0"),
+    _scalar("input_delay_steps", "Integer", "parameter", "fixed", "how old the inputs q, dq are when tau is "
+            "read: 0 current, 1 one communication step (predicted forward on the nominal model), -1 detect "
+            "(one step if tau is read after a doStep before new inputs are set)", rule="delay"),
 )
 
 

@@ -10,6 +10,7 @@ inprocess``, ``build``).
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
@@ -95,11 +96,14 @@ def _default_joints(n_links: int) -> list[float]:
     return [3 * (i + 1) / 10 for i in range(n_links)]  # 0.3, 0.6, 0.9, ... rad
 
 
-def _fmus(out=DIST) -> tuple[str, str]:
-    """The default FMUs in ``out``, built (or refreshed from the cache in out/cache) first."""
+def _fmus(out=DIST, fmi: int = 2) -> tuple[str, str]:
+    """The default FMUs in ``out`` (FMI 3.0: in ``out/fmi3``), built (or refreshed from the cache in out/cache)
+    first."""
     from .build import build_fmus
 
     built = build_fmus(out)
+    if fmi == 3:  # after the FMI 2.0 build, whose compiled kernels it reuses
+        built = build_fmus(Path(out) / "fmi3", cache_dir=Path(out) / "cache", fmi=3)
     return str(built["plant"]["path"]), str(built["controller"]["path"])
 
 
@@ -267,7 +271,7 @@ def _simulate_fmu(args) -> int:
     payload = float(starts["plant"].get("payload_mass", args.payload))
     step = float(starts.pop("step", args.step))
     coupling = starts.pop("coupling", args.coupling)
-    plant, controller = _fmus()
+    plant, controller = _fmus(fmi=args.fmi)
     # shown after 2 s of wall time, and only on a terminal
     bar = tqdm(unit=" s", desc="co-simulation", bar_format="{desc}: {n:.1f} s simulated [{elapsed}]", delay=2.0,
                disable=not sys.stdout.isatty())
@@ -294,7 +298,7 @@ def _simulate_fmu(args) -> int:
     if args.json:
         print(json.dumps(metrics))
     else:
-        print(f"FMU co-simulation ({coupling}, h = {step:g} s), payload {payload:g} kg: "
+        print(f"FMU co-simulation (FMI {args.fmi}.0, {coupling}, h = {step:g} s), payload {payload:g} kg: "
               f"tip error max {metrics['tip_error_max_m'] * 1e3:.4g} mm, rms {metrics['tip_error_rms_m'] * 1e3:.4g} "
               f"mm; joint error max " + ", ".join(f"{e:.3g}" for e in metrics["joint_error_max_rad"])
               + f" rad; {metrics['rtf']:.1f}x real time")
@@ -305,28 +309,34 @@ def cmd_build(args) -> int:
     """Both FMUs and the SSP of the loop into ``--out``."""
     from flexarm.trajectory import load_trajectory
 
-    from .build import build_fmus
+    from .build import PLATFORMS, STEP_SIZE, build_fmus
+    from .build.loop_fmu import build_loop_fmu
     from .ssp import write_ssp
 
+    cache = args.cache or Path(args.out) / "cache"
     if args.trajectory:
         if args.duration is not None:
             raise ValueError("--duration chooses the stage-1 trajectory; --trajectory FILE gives it already")
         nominal = load_trajectory(args.trajectory).arm
         elements = args.elements if args.elements is not None else (nominal.n_elements or 2)
         plant_arm = nominal.replace(n_elements=elements, payload_mass=args.payload, geometry=args.plant_geometry)
-        built = build_fmus(args.out, trajectory=args.trajectory, plant_arm=plant_arm, cache_dir=args.cache)
+        build = functools.partial(build_fmus, trajectory=args.trajectory, plant_arm=plant_arm, cache_dir=cache)
     else:
         nominal, circle, settings = arm_and_circle(args)
         if nominal.n_elements < 1:
             raise ValueError(f"--elements {nominal.n_elements} must be >= 1")
-        built = build_fmus(args.out, nominal, circle,
-                           plant_arm=nominal.replace(payload_mass=args.payload, geometry=args.plant_geometry),
-                           cache_dir=args.cache, settings=settings)
-    for role in interface.ROLES:
-        r = built[role]
+        build = functools.partial(build_fmus, nominal=nominal, circle=circle,
+                                  plant_arm=nominal.replace(payload_mass=args.payload, geometry=args.plant_geometry), cache_dir=cache,
+                                  settings=settings)
+    built = build(args.out)
+    fmi3 = build(Path(args.out) / "fmi3", fmi=3)  # after the FMI 2.0 build: it reuses its compiled kernels
+    for r in [built[role] for role in interface.ROLES] + [fmi3[role] for role in interface.ROLES]:
         print(f"{r['path']}  guid {r['guid']}  vendored {r['package']}  ({r['seconds']:.1f} s)")
     ssp = write_ssp(built["plant"]["path"], built["controller"]["path"], Path(args.out) / "FlexArmLoop.ssp")
     print(f"{ssp}  (both FMUs, their connections and parameter values)")
+    loop = build_loop_fmu(args.out, built["plant"]["path"], built["controller"]["path"], nominal.n_links, STEP_SIZE,
+                          PLATFORMS)
+    print(f"{loop}  (plant and controller in one FMU, Gauss-Seidel inside)")
     print(f"trajectory {built['trajectory']}; total {built['seconds']:.1f} s")
     return 0
 
@@ -391,7 +401,9 @@ def cmd_demo(args) -> int:
     from flexarm.simulate import VARIANTS, run_variant
     from flexarm.trajectory import save_trajectory
 
+    from .bench import loop_benchmark
     from .closed_loop import fmu_loop, loop_report, loop_trace
+    from .report import write_report
     from .ssp import write_ssp
 
     cmd_summary(args)
@@ -400,18 +412,19 @@ def cmd_demo(args) -> int:
     params = PAPER_ARM
     trajectory = build_trajectory(params, CircleTrajectory())
     save_trajectory(trajectory, out / "trajectory.npz")
-    plot_trajectory(trajectory, out / "plots")
-    rows = []
+    stage1_figures = plot_trajectory(trajectory, out / "plots")
+    rows, figures = [], {}
     for payload in (0.0, 5.0):
         for variant in VARIANTS:
             result = run_variant(variant, payload, trajectory, plant_params=params, extra_rest=args.rest)
-            plot_closed_loop(result, out / "plots", f"{variant}_{payload:g}kg")
+            figures[variant, payload] = plot_closed_loop(result, out / "plots", f"{variant}_{payload:g}kg")
             rows.append(_variant_metrics(result))
     plant, controller = _fmus(str(out))
     for payload in (0.0, 5.0):
         run = fmu_loop(plant, controller, payload, plant_start={"geometry": "linear"})  # the paper's plant
         write_csv(str(out / f"fmu_result_{payload:g}kg.csv"), run.result)
-        plot_closed_loop(loop_trace(run), out / "plots", f"fmu_{payload:g}kg")
+        figures["robust, FMUs (fmpy master)", payload] = plot_closed_loop(loop_trace(run), out / "plots",
+                                                                          f"fmu_{payload:g}kg")
         rows.append({**loop_report(run, payload), "variant": "robust, FMUs (fmpy master)"})
     ssp = write_ssp(plant, controller, out / "FlexArmLoop.ssp")
     (out / "results.json").write_text(json.dumps(rows, indent=1))
@@ -421,7 +434,11 @@ def cmd_demo(args) -> int:
         f"window), Gauss-Seidel, h = 1 ms. Payload unknown to the controller.")
     (out / "results.md").write_text(table + "\n")
     print(table)
-    print(f"FMUs, {Path(ssp).name}, trajectory, results (results.md, results.json) and plots written to {out}/")
+    benchmark = loop_benchmark(plant, controller, repeats=1)
+    report = write_report(out / "report.html", rows, figures, stage1_figures, benchmark,
+                          notes=table.split("\n\n", 1)[1].strip())
+    print(f"FMUs, {Path(ssp).name}, trajectory, results (results.md, results.json, {report.name}) and plots written "
+          f"to {out}/")
     return 0
 
 
@@ -586,6 +603,8 @@ def build_parser() -> argparse.ArgumentParser:
                      help="fmu: both FMUs through the fmpy master (default); inprocess: the library loop")
     sim.add_argument("--step", type=float, default=1e-3, help="communication step (s), engine fmu")
     sim.add_argument("--coupling", choices=["gauss-seidel", "jacobi"], default="gauss-seidel")
+    sim.add_argument("--fmi", type=int, choices=[2, 3], default=2,
+                     help="engine fmu: the FMI 2.0 FMUs (dist/) or the FMI 3.0 ones (dist/fmi3/)")
     sim.add_argument("--out", metavar="DIR", help="engine fmu: results CSV (fmpy format) and metrics JSON")
     sim.add_argument("--payload", type=float, default=0.0, help="tip payload unknown to the controller (kg)")
     sim.add_argument("--variant", choices=["rigid", "feedforward", "robust"], default="robust")
@@ -600,7 +619,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--json", action="store_true")
     sim.set_defaults(func=cmd_simulate)
 
-    build = sub.add_parser("build", help="build FlexArmPlant.fmu, RobustController.fmu and FlexArmLoop.ssp")
+    build = sub.add_parser("build", help="build FlexArmPlant.fmu, RobustController.fmu, FlexArmLoop.ssp and "
+                                         "FlexArmLoop.fmu")
     build.add_argument("--out", default=DIST, help="output directory (default dist/)")
     add_arm_options(build, elements_default=None)
     build.add_argument("--payload", type=float, default=0.0, help="plant default payload_mass in kg (default 0)")

@@ -71,6 +71,17 @@ def test_model_description_content(built_fmus):
     assert float(svs["Kv"][1].find("Real").get("start")) == 76.0
 
 
+def test_binaries_only_for_the_tested_platform(built_fmus):
+    """pythonfmu also writes binaries/win64 (no libpython shim, run by no test): only linux64 ships, and the
+    documentation says so and what a user elsewhere does."""
+    for role in ("plant", "controller"):
+        with zipfile.ZipFile(built_fmus[role]["path"]) as z:
+            platforms = {n.split("/")[1] for n in z.namelist() if n.startswith("binaries/") and n.count("/") > 1}
+            doc = z.read("documentation/index.html").decode()
+        assert platforms == {"linux64"}, (role, platforms)
+        assert "Platforms: Linux x86-64 only" in doc and "WSL 2" in doc
+
+
 def test_plant_alone_with_zero_tau(built_fmus):
     from fmpy import simulate_fmu
     fmu = built_fmus["plant"]["path"]
@@ -116,12 +127,13 @@ def test_guid_reproducible_and_content_derived(built_fmus, tmp_path):
         assert longer[role]["guid"] != built_fmus[role]["guid"]
 
 
-def test_build_command_writes_both_fmus_and_the_ssp(built_fmus, tmp_path, capsys):
+def test_build_command_writes_the_fmus_and_the_ssp(built_fmus, tmp_path, capsys):
     from harness.cli import main
     # the session build's plant is the paper's (linear); `flexarm build` defaults to the quadratic geometry
     assert main(["build", "--out", str(tmp_path), "--cache", str(H.CACHE), "--plant-geometry", "linear"]) == 0
     printed = capsys.readouterr().out
-    for name in ("FlexArmPlant.fmu", "RobustController.fmu", "FlexArmLoop.ssp"):
+    for name in ("FlexArmPlant.fmu", "RobustController.fmu", "FlexArmLoop.ssp", "FlexArmLoop.fmu",
+                 "fmi3/FlexArmPlant.fmu", "fmi3/RobustController.fmu"):
         assert (tmp_path / name).is_file() and str(tmp_path / name) in printed
     with zipfile.ZipFile(tmp_path / "FlexArmLoop.ssp") as z:
         names = set(z.namelist())

@@ -10,7 +10,8 @@ Per FMU, one module per step:
 4. ``numba_cache``: the kernels compiled by running the staged slave (``flexarm_fmu.warmup``), shipped;
 5. pythonfmu's build, then ``model_description`` (units, dependencies, InitialUnknowns from the interface
    table), ``documentation``, ``shim`` (the libpython shim as ``binaries/linux64/<id>.so``, pythonfmu's
-   binary renamed ``<id>.pythonfmu.so``) and ``archive`` (GUID from the content, reproducible zip).
+   binary renamed ``<id>.pythonfmu.so``; binaries only for ``PLATFORMS``) and ``archive`` (GUID from the
+   content, reproducible zip).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from flexarm.reference import CircleTrajectory
 from flexarm.trajectory import load_trajectory
 from flexarm_fmu.interface import COMPONENTS, ROLES
 
-from . import numba_cache
+from . import fmi3, numba_cache
 from .archive import content_guid, read_zip, write_zip
 from .documentation import documentation
 from .model_description import PLACEHOLDER_GUID, complete
@@ -44,11 +45,14 @@ STEP_SIZE = 1e-3  # s: the FMUs' DefaultExperiment step, the communication step 
 # The plant FMU's default link kinematics: with foreshortening, so that a plant meant to test the controller does
 # not share the linear model's error on fast motions (issue 15); the paper's scenarios set "linear" at run time.
 PLANT_GEOMETRY = "quadratic"
+# binaries/<platform> an FMU ships: those a test runs (fmpy, libcosim, the C host on Linux x86-64). pythonfmu
+# also writes win64, without the libpython shim and run by no test here, so it is left out.
+PLATFORMS = ("linux64",)
 
 
 def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTrajectory | None = None, *,
                trajectory=None, plant_arm: ArmParameters | None = None, cache_dir=None, library_dir=None,
-               which=ROLES, shim: bool = True, settings=None) -> dict:
+               which=ROLES, shim: bool = True, settings=None, fmi: int = 2) -> dict:
     """Build FlexArmPlant.fmu and RobustController.fmu into ``out_dir``.
 
     The controller bakes in the stage-1 trajectory of ``nominal`` (default ``PAPER_ARM`` without payload)
@@ -56,7 +60,9 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     the nominal model). ``plant_arm``: the plant FMU's default parameters (default: the nominal arm with the
     plant's default geometry, ``PLANT_GEOMETRY``); it starts at rest at the trajectory's first joint angles. ``cache_dir`` (default ``out_dir/cache``) keeps
     the trajectory and the compiled kernels between builds; ``library_dir``: the flexarm sources to vendor
-    (default: the installed package); ``settings``: the stage-1 ``InversionSettings`` (default ones).
+    (default: the installed package); ``settings``: the stage-1 ``InversionSettings`` (default ones);
+    ``fmi``: 2, or 3 for the FMI 3.0 versions (``harness.build.fmi3``; they reuse the kernels an FMI 2.0 build
+    of the same sources compiled into ``cache_dir``).
 
     Returns {"plant": {...}, "controller": {...}, "trajectory": path, "seconds": s}, each FMU's entry with
     path, guid, package (the vendored library's name), seconds and warm_seconds (numba)."""
@@ -84,13 +90,13 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     result = {"trajectory": trajectory}
     for role in which:
         result[role] = _build_one(role, out_dir, {**config, **extra[role]}, dirs, cache_dir,
-                                  trajectory if role == "controller" else None, shim)
+                                  trajectory if role == "controller" else None, shim, fmi)
     result["seconds"] = time.perf_counter() - start
     return result
 
 
 def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Path, trajectory: Path | None,
-               shim: bool) -> dict:
+               shim: bool, fmi: int = 2) -> dict:
     start = time.perf_counter()
     n_links = len(config["arm"]["lengths"])
     with tempfile.TemporaryDirectory(prefix=f"flexarm_fmu_{role}_") as tmp:
@@ -101,6 +107,15 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         if trajectory is not None:
             files.append(Path(shutil.copyfile(trajectory, staging / config["trajectory"])))
         files += _host_requirements(staging)
+        built_from = (f"Built from flexarm {config['flexarm_version']}, vendored as {staged['library']}; "
+                      f"trajectory window [{config['start_time']}, {config['stop_time']}] s, "
+                      f"{n_links} links, n_elements = {config['arm']['n_elements']}.")
+        if fmi == 3:
+            files += fmi3.prepare(staging, staged, dirs, cache_dir)
+            files = [f for f in files if f.exists()]  # the FMI 2.0 package directory was renamed
+            with _importing_from(staging, staged):
+                built = fmi3.package(role, staging, staged, files, Path(tmp), out_dir, n_links, built_from)
+            return {**built, "seconds": time.perf_counter() - start, "warm_seconds": 0.0}
         warm_seconds = numba_cache.warm(staging, staged, cache_dir)
         with _importing_from(staging, staged):
             from pythonfmu.builder import FmuBuilder
@@ -110,10 +125,7 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         entries = read_zip(fmu)
         identifier = COMPONENTS[role].model_identifier
         md = complete(entries["modelDescription.xml"], role, n_links)
-        entries["documentation/index.html"] = documentation(
-            md, role, n_links, f"Built from flexarm {config['flexarm_version']}, vendored as {staged['library']}; "
-            f"trajectory window [{config['start_time']}, {config['stop_time']}] s, "
-            f"{n_links} links, n_elements = {config['arm']['n_elements']}.")
+        entries["documentation/index.html"] = documentation(md, role, n_links, built_from)
         for f in numba_cache.compiled(staging, staged):
             entries[f"resources/{staged['library']}/__pycache__/{f.name}"] = f.read_bytes()
         if shim:
@@ -122,6 +134,8 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
                 so = f"binaries/linux64/{identifier}.so"
                 entries[f"binaries/linux64/{identifier}.pythonfmu.so"] = entries.pop(so)
                 entries[so] = binary.read_bytes()
+        for name in [n for n in entries if n.startswith("binaries/") and n.split("/")[1] not in PLATFORMS]:
+            del entries[name]
         # the numba caches are derived data (LLVM output is not byte-stable): left out of the GUID
         entries["modelDescription.xml"] = md
         guid = content_guid(entries, ignore=lambda name: "/__pycache__/" in name)
