@@ -60,6 +60,10 @@ class _Log:
         decode = lambda b: b.decode(errors="replace") if b else ""  # noqa: E731
         self.messages.append((decode(instance), int(status), decode(category), decode(message)))
 
+    def fmi3_callback(self, instance: str):
+        """An FMI 3.0 logMessage callback (no instance name in its arguments) recording into ``messages``."""
+        return lambda env, status, category, message: self._log(env, instance.encode(), status, category, message)
+
 
 _LOG = None
 
@@ -118,14 +122,13 @@ class _Instance:
         self.name = component.name
         self.description = read_model_description(component.path)
         self.variables = {v.name: v for v in self.description.modelVariables}
-        # FMI 3.0 (fmpy's FMU3Slave; its messages go to fmpy's default logger, not to the result's log)
-        self.fmi3 = self.description.fmiVersion.startswith("3.")
+        self.fmi3 = self.description.fmiVersion.startswith("3.")  # fmpy's FMU3Slave
         slave_class = FMU3Slave if self.fmi3 else FMU2Slave
         self.slave = slave_class(guid=self.description.guid, unzipDirectory=extract(component.path),
                                  modelIdentifier=self.description.coSimulation.modelIdentifier,
                                  instanceName=component.name)
-        if self.fmi3:
-            self.slave.instantiate(loggingOn=True)
+        if self.fmi3:  # fmpy keeps this callback with the slave; messages join the FMI 2.0 ones
+            self.slave.instantiate(loggingOn=True, logMessage=fmi_log().fmi3_callback(component.name))
         else:
             self.slave.instantiate(loggingOn=True, callbacks=fmi_log().callbacks)
         seen = len(fmi_log().messages)

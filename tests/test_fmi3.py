@@ -60,6 +60,7 @@ def test_fmi3_loop_matches_the_fmi2_loop(fmi3_fmus, built_fmus, coupling):
     three = fmu_loop(fmi3_fmus["plant"]["path"], fmi3_fmus["controller"]["path"], stop_time=STOP, coupling=coupling)
     two = fmu_loop(built_fmus["plant"]["path"], built_fmus["controller"]["path"], stop_time=STOP, coupling=coupling)
     assert three.completed and len(three.result) == len(two.result) == 1501
+    assert any(instance == "controller" and "trajectory" in m for instance, _, _, m in three.log)  # FMI 3.0 log
     diff = max(np.abs(three.result[k] - two.result[k]).max() for k in two.result.dtype.names)
     assert diff < 1e-12
 
