@@ -442,10 +442,10 @@ class FlexarmSlave(Fmi2Slave):
         try:
             self._mode, self.parameters, self._rejected = restored
             self._inputs[:] = values.pop("inputs")
+            self._parameters_changed()
+            self._inputs_changed()  # before the slave's part, which may restore what these hooks reset
             prefix = f"{self.ROLE}/"
             self._restore({name[len(prefix):]: value for name, value in values.items() if name.startswith(prefix)})
-            self._parameters_changed()
-            self._inputs_changed()
         except Exception as exc:
             self._set_fmu_state(before)
             return self.rep.error(f"fmi2SetFMUstate: the state was not restored ({type(exc).__name__}: {exc}); "
