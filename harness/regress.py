@@ -1,29 +1,36 @@
 """Regression of the closed loop through the FMUs against committed reference results.
 
 Scenarios: payload 0 and 5 kg x Gauss-Seidel and Jacobi coupling (``SCENARIOS``), each a
-``harness.closed_loop.fmu_loop`` over the first ``STOP_TIME`` = 3 s of the window (kept short for CI), 1 ms
-step. References are ``REFERENCE_DIR/<scenario>.csv`` (``harness/reference/``, installed with the package) in
-``fmpy.util.write_csv``/``read_csv`` format.
+``harness.closed_loop.fmu_loop`` over the FMUs' whole DefaultExperiment window (the trajectory window,
+13 s on the paper scenario), 1 ms step. References are ``REFERENCE_DIR/<scenario>.csv``
+(``harness/reference/``, installed with the package) in ``fmpy.util.write_csv``/``read_csv`` format.
 
 Every run must reach its stop time (completed and last time == stop). Every recorded signal is compared
-with ``fmpy.util.validate_signal``, whose tube half-width is ``dy * (max - min)`` of the reference (default
-dy = 0.1, i.e. 10 % of the range) widened by a min/max filter ``dx`` samples wide over a ``num``-point
-resampling (default 20 of 1000 points: 60 ms over 3 s, which alone admits centimetres of tip error at
-arm speeds). Here: ``num`` = the reference's own sample count, ``dx = 1`` (no widening: the runs are
-fixed-step, so the time grids coincide) and ``dy = tolerance / range`` for an ABSOLUTE tolerance per
-signal (``TOLERANCES``): 1e-4 m on the tips, so a 1 mm tip change fails by 10x. Constant reference
-signals (range 0, where validate_signal would use 0.5 or |y| * dy) are compared directly.
+with ``fmpy.util.validate_signal`` (``num`` = the reference's own sample count, ``dx = 1``: no widening, the
+runs are fixed-step so the time grids coincide; ``dy`` = tube / range) against an ABSOLUTE tube per scenario
+and per signal, read from ``TUBES_FILE`` (``harness/reference/tubes.json``). The tubes are sized by how well
+the same code reproduces itself where it is meant to run, not by the signal's range: each holds the largest
+deviation from the reference measured over reruns in other environments (a rebuilt FMU, other BLAS thread
+counts, another numpy / scipy / numba; the file says which), times ``TUBE_MARGIN``, and at least
+``TUBE_FLOOR`` times the signal's magnitude (round-off; for bit-identical reruns). The measured deviations
+are ``flexarm regress --update --reference DIR`` in each environment, then ``flexarm regress --tubes-from
+DIR ...`` writes the tubes. Constant reference signals (range 0, where validate_signal would use 0.5 or
+|y| * dy) are compared directly.
 
     report = run_regression(plant_fmu, controller_fmu)              # compare
     report = run_regression(plant_fmu, controller_fmu, update=True) # rewrite the references on purpose
+    report = run_regression(plant_fmu, controller_fmu, settings={"plant": {"damping_ratio": 0.011}})
     print(report["text"])
 
-``flexarm regress [--update] [--plots DIR]`` does the same with the default FMUs.
+``flexarm regress [--update] [--plots DIR] [--scenario NAME] [--stop-time T] [--set COMPONENT.NAME=VALUE]``
+does the same with the default FMUs; ``--set`` perturbs an FMU on purpose (a test of the regression itself).
 """
 
 from __future__ import annotations
 
+import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -33,25 +40,72 @@ from .closed_loop import fmu_loop
 from .master import LoopResult
 
 REFERENCE_DIR = Path(__file__).resolve().parent / "reference"
-STOP_TIME = 3.0  # s: the first 3 s of the paper's window
+TUBES_FILE = "tubes.json"
+STOP_TIME = None  # the FMUs' DefaultExperiment stop time: the whole window
 STEP = 1e-3
 SCENARIOS = [{"name": f"payload{m:g}_{c}", "payload_kg": float(m), "coupling": c}
              for m in (0.0, 5.0) for c in ("gauss-seidel", "jacobi")]
-# absolute tolerances by signal (first match of the variable name's prefix wins); None = relative REL_TOL
-TOLERANCES = (("tip_", 1e-4), ("w_tip", 1e-5), ("q_ref", 1e-5), ("q[", 1e-5), ("dq[", 1e-4), ("tau[", None))
-REL_TOL = 1e-3  # of the reference's range, for signals without an absolute tolerance
+# tube = max(TUBE_MARGIN * largest deviation measured between environments, TUBE_FLOOR * max |y_ref|)
+TUBE_MARGIN = 10.0
+TUBE_FLOOR = 1e-12  # relative: a few thousand ulps, where the reruns agree bit for bit
+COMPONENTS = ("plant", "controller")
 
 
-def tolerance(column: str, y_ref: np.ndarray) -> float:
-    """Absolute tolerance for a '<component>.<variable>' column."""
-    variable = column.split(".", 1)[-1]
-    for prefix, value in TOLERANCES:
-        if variable.startswith(prefix):
-            if value is not None:
-                return value
-            break
-    span = float(np.ptp(y_ref)) if y_ref.size else 0.0
-    return REL_TOL * span if span > 0 else REL_TOL * max(1.0, float(np.abs(y_ref).max(initial=0.0)))
+def parse_setting(text: str) -> tuple[str, str, str]:
+    """'COMPONENT.NAME=VALUE' (the form ``--set`` takes) as (component, name, value text)."""
+    match = re.fullmatch(r"\s*(\w+)\.([\w\[\]]+)\s*=\s*(\S+)\s*", text)
+    if not match or match.group(1) not in COMPONENTS:
+        raise ValueError(f"--set {text!r}: expected COMPONENT.NAME=VALUE with COMPONENT one of "
+                         f"{', '.join(COMPONENTS)}, e.g. plant.damping_ratio=0.011")
+    return match.group(1), match.group(2), match.group(3)
+
+
+def settings_from(texts) -> dict:
+    """{'plant': {name: value text}, 'controller': {...}} from ``--set`` texts."""
+    settings = {c: {} for c in COMPONENTS}
+    for text in texts or ():
+        component, name, value = parse_setting(text)
+        settings[component][name] = value
+    return settings
+
+
+def load_tubes(reference_dir) -> dict:
+    """{scenario: {column: tube half-width}} from ``reference_dir/TUBES_FILE`` ({} if absent)."""
+    path = Path(reference_dir) / TUBES_FILE
+    if not path.is_file():
+        return {}
+    data = json.loads(path.read_text())
+    return {name: {column: entry["tube"] for column, entry in columns.items()}
+            for name, columns in data["scenarios"].items()}
+
+
+def measure_tubes(reference_dir, rerun_dirs, environments, margin: float = TUBE_MARGIN,
+                  floor: float = TUBE_FLOOR) -> dict:
+    """Tubes from reruns of the scenarios in other environments (directories of result CSVs named like the
+    references, e.g. written by ``flexarm regress --update --reference DIR``): per scenario and column the
+    largest |rerun - reference| over the reruns' common time grid, and the tube derived from it. Writes
+    ``reference_dir/TUBES_FILE`` and returns its content."""
+    reference_dir = Path(reference_dir)
+    scenarios = {}
+    for path in sorted(reference_dir.glob("*.csv")):
+        ref = read_csv(str(path))
+        columns = {}
+        for column in ref.dtype.names[1:]:
+            deviation = 0.0
+            for rerun_dir in rerun_dirs:
+                rerun = read_csv(str(Path(rerun_dir) / path.name))
+                n = min(ref.size, rerun.size)
+                if n < ref.size or not np.array_equal(rerun["time"][:n], ref["time"][:n]):
+                    raise ValueError(f"{rerun_dir}/{path.name} does not cover the reference's time grid")
+                deviation = max(deviation, float(np.max(np.abs(rerun[column][:n] - ref[column][:n]))))
+            magnitude = float(np.max(np.abs(ref[column])))
+            columns[column] = {"measured": deviation, "tube": max(margin * deviation, floor * magnitude)}
+        scenarios[path.stem] = columns
+    data = {"method": f"tube = max({margin:g} x the largest deviation measured over the reruns, "
+                      f"{floor:g} x max |reference|)",
+            "environments": list(environments), "scenarios": scenarios}
+    (reference_dir / TUBES_FILE).write_text(json.dumps(data, indent=1) + "\n")
+    return data
 
 
 def compare_signal(t, y, t_ref, y_ref, tol: float) -> dict | None:
@@ -80,26 +134,34 @@ def compare_signal(t, y, t_ref, y_ref, tol: float) -> dict | None:
             "band": (lo, hi, i_out)}
 
 
-def check_scenario(name: str, run: LoopResult, reference_dir, stop_time: float = STOP_TIME, step: float = STEP,
-                   plot_dir=None) -> dict:
-    """Check one run: it reached ``stop_time``, and every column of its reference matches."""
+def check_scenario(name: str, run: LoopResult, reference_dir, stop_time=STOP_TIME, step: float = STEP,
+                   plot_dir=None, tubes=None) -> dict:
+    """Check one run: it reached ``stop_time`` (None: the reference's last time), and every column of its
+    reference up to that time lies in its tube (``tubes`` = {column: half-width}, default from TUBES_FILE)."""
     r = run.result
     last = float(r["time"][-1]) if r.size else math.nan
+    path = Path(reference_dir) / f"{name}.csv"
+    ref = read_csv(str(path)) if path.is_file() else None
+    if stop_time is None:
+        stop_time = float(ref["time"][-1]) if ref is not None else float(run.stop_time)
     reached = bool(run.completed and r.size and abs(last - stop_time) <= 0.5 * step)
     entry = {"scenario": name, "completed": bool(run.completed), "last_time": last, "stop_time": stop_time,
              "reached_stop": reached, "message": run.message, "failures": [], "missing": [], "error": ""}
-    path = Path(reference_dir) / f"{name}.csv"
-    if not path.is_file():
+    tubes = load_tubes(reference_dir).get(name, {}) if tubes is None else tubes
+    if ref is None:
         entry["error"] = f"no reference {path} (run with update=True once, on purpose)"
     else:
-        ref = read_csv(str(path))
+        ref = ref[ref["time"] <= stop_time + 0.5 * step]
         for column in ref.dtype.names[1:]:
             if column not in r.dtype.names:
                 entry["missing"].append(column)
                 continue
+            if column not in tubes:
+                entry["error"] = f"no tube for {column} in {Path(reference_dir) / TUBES_FILE}"
+                continue
             if not r.size:
                 continue
-            failure = compare_signal(r["time"], r[column], ref["time"], ref[column], tolerance(column, ref[column]))
+            failure = compare_signal(r["time"], r[column], ref["time"], ref[column], tubes[column])
             if failure:
                 entry["failures"].append({"signal": column, **failure})
         if plot_dir and entry["failures"]:
@@ -108,8 +170,6 @@ def check_scenario(name: str, run: LoopResult, reference_dir, stop_time: float =
         failure.pop("band", None)
     entry["passed"] = bool(reached and not entry["failures"] and not entry["missing"] and not entry["error"])
     return entry
-
-
 def _plot(name, r, ref, failures, plot_dir: Path) -> str:
     import matplotlib
     matplotlib.use("Agg")
@@ -138,6 +198,9 @@ def _plot(name, r, ref, failures, plot_dir: Path) -> str:
 
 def format_report(report: dict) -> str:
     lines = []
+    changed = [f"{c}.{k}={v}" for c, values in report.get("settings", {}).items() for k, v in values.items()]
+    if changed:
+        lines.append(f"FMUs perturbed on purpose: {', '.join(changed)}")
     for e in report["scenarios"]:
         head = "PASS" if e["passed"] else "FAIL"
         lines.append(f"{head} {e['scenario']}: last t = {e['last_time']:.6g} s of {e['stop_time']:.6g} s"
@@ -147,7 +210,7 @@ def format_report(report: dict) -> str:
         for column in e["missing"]:
             lines.append(f"    {column}: in the reference, not in the result")
         for f in e["failures"]:
-            lines.append(f"    {f['signal']}: {f['n_out']} samples outside +-{f['tolerance']:.3g} from t = "
+            lines.append(f"    {f['signal']}: {f['n_out']} samples outside the tube +-{f['tolerance']:.3g} from t = "
                          f"{f['first_time']:.6g} to {f['last_time']:.6g} s; worst at t = {f['worst_time']:.6g} s: "
                          f"{f['value']:.9g} vs reference {f['reference']:.9g} (|diff| = {f['max_diff']:.3g})")
         if e.get("plot"):
@@ -159,43 +222,52 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
-def _run_scenarios(plant_fmu, controller_fmu, scenarios, stop_time, step):
+
+
+def _run_scenarios(plant_fmu, controller_fmu, scenarios, stop_time, step, settings):
     runs = []
     for s in scenarios:
         try:
             runs.append(fmu_loop(str(plant_fmu), str(controller_fmu), payload_kg=s["payload_kg"], step=step,
-                                   coupling=s["coupling"], stop_time=stop_time))
+                                 coupling=s["coupling"], stop_time=stop_time, plant_start=settings.get("plant"),
+                                 controller_start=settings.get("controller")))
         except ValueError as exc:  # an FMU refused its setup: a run that never started
-            runs.append(LoopResult(np.zeros(0, [("time", float)]), False, stop_time, str(exc), 0.0, []))
+            runs.append(LoopResult(np.zeros(0, [("time", float)]), False, stop_time or math.nan, str(exc), 0.0, []))
     return runs
 
 
 def run_regression(plant_fmu, controller_fmu, reference_dir=REFERENCE_DIR, update: bool = False, plot_dir=None,
-                   scenarios=None, stop_time: float = STOP_TIME, step: float = STEP, isolate: bool = True) -> dict:
+                   scenarios=None, stop_time=STOP_TIME, step: float = STEP, isolate: bool = True,
+                   settings=None) -> dict:
     """Rerun the scenarios and compare (or, with ``update=True``, rewrite the references — only from runs that
-    reached their stop time). Returns {"passed", "scenarios": [per-scenario dicts], "text"}.
+    reached their stop time). ``stop_time`` None is the FMUs' whole window; an earlier one compares that
+    prefix of the references. ``settings`` = {"plant": {name: value}, "controller": {...}}: start values set
+    on the FMUs in every scenario (after the scenario's payload, so ``plant.payload_mass`` overrides it).
+    Returns {"passed", "scenarios": [per-scenario dicts], "settings", "text"}.
 
     ``isolate``: run the co-simulations in one fresh (spawned) process, so this process never loads the
     FMUs (pythonfmu FMUs built without the project's shim have corrupted the heap at exit after several
     runs: "corrupted double-linked list", seen once in the stand-in tests)."""
     reference_dir = Path(reference_dir)
     scenarios = list(scenarios or SCENARIOS)
+    settings = {c: dict(v) for c, v in (settings or {}).items() if v}
     if isolate:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
-            runs = pool.submit(_run_scenarios, plant_fmu, controller_fmu, scenarios, stop_time, step).result()
+            runs = pool.submit(_run_scenarios, plant_fmu, controller_fmu, scenarios, stop_time, step,
+                               settings).result()
     else:
-        runs = _run_scenarios(plant_fmu, controller_fmu, scenarios, stop_time, step)
+        runs = _run_scenarios(plant_fmu, controller_fmu, scenarios, stop_time, step, settings)
     entries = []
     for scenario, run in zip(scenarios, runs):
         name = scenario["name"]
         if update:
             r = run.result
-            ok = bool(run.completed and r.size and abs(r["time"][-1] - stop_time) <= 0.5 * step)
+            ok = bool(run.completed and r.size and abs(r["time"][-1] - run.stop_time) <= 0.5 * step)
             entry = {"scenario": name, "completed": run.completed, "last_time": float(r["time"][-1]) if r.size else math.nan,
-                     "stop_time": stop_time, "reached_stop": ok, "message": run.message, "failures": [],
+                     "stop_time": run.stop_time, "reached_stop": ok, "message": run.message, "failures": [],
                      "missing": [], "error": "" if ok else "not written: the run did not reach its stop time"}
             if ok:
                 reference_dir.mkdir(parents=True, exist_ok=True)
@@ -206,6 +278,6 @@ def run_regression(plant_fmu, controller_fmu, reference_dir=REFERENCE_DIR, updat
             entry = check_scenario(name, run, reference_dir, stop_time, step, plot_dir)
         entry["wall_s"] = run.wall_s
         entries.append(entry)
-    report = {"passed": all(e["passed"] for e in entries), "scenarios": entries}
+    report = {"passed": all(e["passed"] for e in entries), "scenarios": entries, "settings": settings}
     report["text"] = format_report(report)
     return report
