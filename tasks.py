@@ -3,6 +3,7 @@
     python3 tasks.py demo    # main job: builds both FMUs, runs the paper scenario, writes dist/
     python3 tasks.py test    # the test suite (what .ci/run calls)
     python3 tasks.py bench   # every benchmark command
+    python3 tasks.py mutants # mutation check: curated bugs, one at a time on a copy, against the fast tests
 
 Each creates ``.venv/`` and installs the project with its test tools into it the first time (and again
 when pyproject.toml changes), then runs the command inside it.
@@ -25,6 +26,7 @@ COMMANDS = {
     "test": [["python", "-m", "pytest", "-q"]],
     "bench": [["flexarm", "bench"], ["flexarm", "bench", "--stage1"], ["flexarm", "bench", "--fmu"],
               ["flexarm", "bench", "--batch", "16"]],
+    "mutants": [["python", "tests/mutants.py", "--json", "dist/mutants.json"]],
 }
 
 

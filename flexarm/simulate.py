@@ -52,7 +52,15 @@ VARIANTS = ("rigid", "feedforward", "robust")
 
 
 class ClosedLoopError(RuntimeError):
-    """The closed loop diverged (joint error above the limit, or the plant step failed)."""
+    """The closed loop diverged (joint error above the limit, or the plant step failed), or ran past its
+    wall-clock limit."""
+
+
+# Wall-clock limit of a run: WALL_LIMIT_S + WALL_LIMIT_PER_STEP_S per communication step, 50x the ~0.1 ms a
+# step of the paper arm takes (n_e = 2), so a physics bug that makes the integrator crawl (e.g. an
+# inconsistent mass matrix: step halving at every step) fails the run in seconds instead of hanging it.
+WALL_LIMIT_S = 10.0
+WALL_LIMIT_PER_STEP_S = 5e-3
 
 
 def _motion_end(trajectory: Trajectory) -> float:
@@ -117,7 +125,7 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
                          integrator_settings: IntegratorSettings | None = None,
                          variant: str | None = None, t_end: float | None = None,
                          max_joint_error: float = 1.0, record_every: int = 1,
-                         coupling: str = "gauss-seidel") -> SimulationResult:
+                         coupling: str = "gauss-seidel", max_wall_s: float | None = None) -> SimulationResult:
     """Sampled-data closed loop of the Eq. 8 law on the FEM plant over the trajectory window.
 
     plant_params: the plant (its own mesh; ``payload`` overrides its payload_mass if given).
@@ -132,6 +140,8 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
     ``coupling``: "gauss-seidel" (default) measures at t_k and applies the torque over [t_k, t_k + h];
     "jacobi" is what a master that exchanges all outputs after each step does (libcosim, the fmpy master's
     Jacobi order): the controller at t_k sees the measurement of t_{k-1} (t_0 at k = 0), one step of delay.
+    ``max_wall_s``: ClosedLoopError once the run has taken longer (default WALL_LIMIT_S + WALL_LIMIT_PER_STEP_S
+    per step).
     """
     check_coupling(coupling)
     if not (np.isfinite(step) and step > 0):
@@ -156,6 +166,8 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
         raise ValueError(f"window [{t0}, {t_stop}] s is shorter than one step ({step} s)")
     if isinstance(record_every, bool) or int(record_every) != record_every or record_every < 1:
         raise ValueError(f"record_every = {record_every!r} must be an integer >= 1")
+    if max_wall_s is None:
+        max_wall_s = WALL_LIMIT_S + WALL_LIMIT_PER_STEP_S * n_steps
     lead = settings.lead(step)
     controller = ArmController(nominal, ref, settings, lead=lead)
 
@@ -181,8 +193,12 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
             raise ClosedLoopError(f"closed loop diverged at t = {t:.6g} s (step {k}, h = {step:g} s): "
                                   f"joint error {error:.3g} rad > {max_joint_error:g} rad, "
                                   f"max |tau| = {np.max(np.abs(command.tau)):.3g} N.m")
+        if _time.perf_counter() > deadline:
+            raise ClosedLoopError(f"closed loop ran past its wall-clock limit of {max_wall_s:.3g} s at t = {t:.6g} s "
+                                  f"(step {k} of {n_steps}): the plant integration is crawling")
 
     wall = _time.perf_counter()
+    deadline = wall + max_wall_s
     try:
         step_closed_loop(plant, controller, t0, step, n_steps, coupling, observe)
     except PlantStepError as exc:

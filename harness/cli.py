@@ -372,10 +372,20 @@ def cmd_batch(args) -> int:
 
 
 def cmd_regress(args) -> int:
-    from .regress import run_regression
+    from .regress import SCENARIOS, measure_tubes, run_regression, settings_from
 
-    plant, controller = _fmus()
-    report = run_regression(plant, controller, args.reference, update=args.update, plot_dir=args.plots)
+    if args.tubes_from:
+        data = measure_tubes(args.reference, args.tubes_from, args.environment or args.tubes_from)
+        widest = {name: max(columns.items(), key=lambda kv: kv[1]["measured"])
+                  for name, columns in data["scenarios"].items()}
+        for name, (column, entry) in widest.items():
+            print(f"{name}: largest deviation {entry['measured']:.3g} ({column}), tube {entry['tube']:.3g}")
+        return 0
+    settings = settings_from(args.set)
+    plant, controller = (args.plant, args.controller) if args.plant and args.controller else _fmus()
+    scenarios = [s for s in SCENARIOS if args.scenario is None or s["name"] in args.scenario]
+    report = run_regression(plant, controller, args.reference, update=args.update, plot_dir=args.plots,
+                            scenarios=scenarios, stop_time=args.stop_time, settings=settings)
     print(report["text"])
     return 0 if report["passed"] else 1
 
@@ -386,11 +396,13 @@ def cmd_demo(args) -> int:
     from fmpy.util import write_csv
 
     from flexarm.inversion import build_trajectory
+    from flexarm.metrics import tracking_metrics
     from flexarm.plots import plot_closed_loop, plot_trajectory
-    from flexarm.simulate import VARIANTS, run_variant
+    from flexarm.simulate import VARIANTS, run_variant, simulate_closed_loop
     from flexarm.trajectory import save_trajectory
 
     from .closed_loop import fmu_loop, loop_report, loop_trace
+    from .results import RESULTS_FILE, render, robust_bound_figures, stage1_figures
     from .ssp import write_ssp
 
     cmd_summary(args)
@@ -407,33 +419,53 @@ def cmd_demo(args) -> int:
             plot_closed_loop(result, out / "plots", f"{variant}_{payload:g}kg")
             rows.append(_variant_metrics(result))
     plant, controller = _fmus(str(out))
+    coupling = {"payloads_kg": [0.0, 5.0], "columns": [
+        {"label": "Gauss-Seidel (in process)", "runs": {}}, {"label": "Jacobi (in process)", "runs": {}},
+        {"label": "Gauss-Seidel (FMUs, fmpy master)", "runs": {}}, {"label": "Jacobi (FMUs, fmpy master)", "runs": {}}]}
     for payload in (0.0, 5.0):
-        run = fmu_loop(plant, controller, payload)
-        write_csv(str(out / f"fmu_result_{payload:g}kg.csv"), run.result)
-        plot_closed_loop(loop_trace(run), out / "plots", f"fmu_{payload:g}kg")
-        rows.append({**loop_report(run, payload), "variant": "robust, FMUs (fmpy master)"})
+        for column, engine, scheme in zip(coupling["columns"], ("inprocess", "inprocess", "fmu", "fmu"),
+                                          ("gauss-seidel", "jacobi") * 2):
+            if engine == "fmu":
+                run = fmu_loop(plant, controller, payload, coupling=scheme)
+                metrics = loop_report(run, payload)
+                if scheme == "gauss-seidel":
+                    write_csv(str(out / f"fmu_result_{payload:g}kg.csv"), run.result)
+                    plot_closed_loop(loop_trace(run), out / "plots", f"fmu_{payload:g}kg")
+                    rows.append({**metrics, "variant": "robust, FMUs (fmpy master)", "fmu": True})
+            else:  # the same window as the FMUs' DefaultExperiment: the trajectory window, no extra rest
+                metrics = tracking_metrics(simulate_closed_loop(params, None, trajectory, payload=payload,
+                                                                coupling=scheme))
+            column["runs"][f"{payload:g}"] = {k: metrics[k] for k in ("tip_error_max_m", "tip_error_rms_m",
+                                                                      "joint_error_max_rad")}
     ssp = write_ssp(plant, controller, out / "FlexArmLoop.ssp")
-    (out / "results.json").write_text(json.dumps(rows, indent=1))
-    table = results_table(rows) + (
-        f"\n\nIn-process rows: the trajectory window [{trajectory.t_start:g}, {trajectory.t_end:g}] s plus "
-        f"{args.rest:g} s of held final reference; FMU rows: the FMUs' DefaultExperiment window (the trajectory "
-        f"window), Gauss-Seidel, h = 1 ms. Payload unknown to the controller.")
+    results = {"rest_s": args.rest, "stage1": stage1_figures(trajectory), "stage2": rows, "coupling": coupling,
+               "robust_bounds": robust_bound_figures(params, trajectory)}
+    (out / RESULTS_FILE).write_text(json.dumps(results, indent=1) + "\n")
+    table = render(results)["stage2"]
     (out / "results.md").write_text(table + "\n")
     print(table)
-    print(f"FMUs, {Path(ssp).name}, trajectory, results (results.md, results.json) and plots written to {out}/")
+    print(f"FMUs, {Path(ssp).name}, trajectory, results (results.md, {RESULTS_FILE}) and plots written to {out}/")
     return 0
 
 
-def results_table(rows) -> str:
-    """Markdown table of closed-loop metrics (one row per variant and payload)."""
-    lines = ["| variant | payload (kg) | tip error max (mm) | tip error rms (mm) | joint error max (rad) | "
-             "joint error rms (rad) |", "|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['variant']} | {r['payload_kg']:g} | {r['tip_error_max_m'] * 1e3:.3g} | "
-                     f"{r['tip_error_rms_m'] * 1e3:.3g} | "
-                     f"{' / '.join(f'{e:.2g}' for e in r['joint_error_max_rad'])} | "
-                     f"{' / '.join(f'{e:.2g}' for e in r['joint_error_rms_rad'])} |")
-    return "\n".join(lines)
+def cmd_readme(args) -> int:
+    """Rewrite the README's generated results sections from the committed results file (after copying a new
+    one there from ``--results``, on purpose)."""
+    import shutil
+
+    from .results import update_readme
+
+    committed = Path(args.committed)
+    if args.results:
+        committed.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(args.results, committed)
+    readme = Path(args.readme)
+    text = readme.read_text()
+    updated = update_readme(text, json.loads(committed.read_text()))
+    if updated != text:
+        readme.write_text(updated)
+    print(f"{readme}: results sections {'rewritten' if updated != text else 'already up to date'} from {committed}")
+    return 0
 
 
 def cmd_bench(args) -> int:
@@ -610,19 +642,39 @@ def build_parser() -> argparse.ArgumentParser:
     batch.add_argument("--json", action="store_true")
     batch.set_defaults(func=cmd_batch)
 
-    from .regress import REFERENCE_DIR
+    from .regress import REFERENCE_DIR, SCENARIOS
 
     regress = sub.add_parser("regress", help="co-simulation regression against the reference results")
     regress.add_argument("--update", action="store_true", help="rewrite the references (on purpose)")
     regress.add_argument("--reference", default=str(REFERENCE_DIR),
                          help="reference directory (default: the installed harness/reference)")
     regress.add_argument("--plots", default=None, help="directory for plots of failing signals")
+    regress.add_argument("--set", action="append", default=[], metavar="COMPONENT.NAME=VALUE",
+                         help="start value set on an FMU in every scenario (repeatable), a deliberate perturbation, "
+                              "e.g. plant.damping_ratio=0.011 or controller.Kv=72.2")
+    regress.add_argument("--scenario", action="append", default=None, choices=[s["name"] for s in SCENARIOS],
+                         help="run only this scenario (repeatable; default all)")
+    regress.add_argument("--stop-time", type=float, default=None,
+                         help="stop early and compare that prefix of the references (default the whole window)")
+    regress.add_argument("--plant", default=None, help="plant FMU (default: dist/, built or refreshed first)")
+    regress.add_argument("--controller", default=None, help="controller FMU (default: dist/)")
+    regress.add_argument("--tubes-from", nargs="+", default=None, metavar="DIR",
+                         help="write the tubes file from reruns in other environments (each DIR written by "
+                              "--update --reference DIR there) instead of running; --environment says what each was")
+    regress.add_argument("--environment", action="append", default=[], help="what a --tubes-from DIR was (repeatable)")
     regress.set_defaults(func=cmd_regress)
 
     demo = sub.add_parser("demo", help="the main job: stage 1 and the paper's closed-loop results into --out")
     demo.add_argument("--out", default=DIST, help="output directory (default dist/)")
     demo.add_argument("--rest", type=float, default=8.0, help="s of held final reference after the trajectory")
     demo.set_defaults(func=cmd_demo)
+
+    readme = sub.add_parser("readme", help="rewrite the README's results sections from the committed results file")
+    readme.add_argument("--results", default=None,
+                        help="a results.json written by flexarm demo: copy it to --committed first (on purpose)")
+    readme.add_argument("--committed", default="tests/data/results.json", help="the committed results file")
+    readme.add_argument("--readme", default="README.md")
+    readme.set_defaults(func=cmd_readme)
     return parser
 
 

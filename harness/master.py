@@ -214,8 +214,15 @@ class _Writer:
             raise _FmiCallFailed(self.target.name, "fmi2SetReal", status)
 
 
+# Wall-clock limit of a co-simulation: WALL_LIMIT_S + WALL_LIMIT_PER_STEP_S per communication step, 50x the
+# ~0.2 ms a step of the paper FMUs takes, so an FMU whose physics crawls ends the run instead of hanging it.
+WALL_LIMIT_S = 30.0
+WALL_LIMIT_PER_STEP_S = 10e-3
+
+
 def simulate_system(components: list[Component], connections, step: float = 1e-3, start_time=None,
-                    stop_time=None, coupling: str = "gauss-seidel", record=None, progress=None) -> LoopResult:
+                    stop_time=None, coupling: str = "gauss-seidel", record=None, progress=None,
+                    max_wall_s: float | None = None) -> LoopResult:
     """Co-simulate ``components`` (visited in this order) coupled by ``connections`` =
     [(source component, output, target component, input), ...] with a fixed communication ``step``.
 
@@ -223,7 +230,8 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
     (default: every connected variable); each row holds the outputs as they were read for that
     communication point's exchange, i.e. the values passed on. ``progress`` is an optional callable(t)
     called every 1000 steps. A failing call (status discard, error or fatal) ends the run with
-    ``completed`` False, the rows before it kept and ``message`` naming the component, function and time.
+    ``completed`` False, the rows before it kept and ``message`` naming the component, function and time;
+    so does running longer than ``max_wall_s`` (default WALL_LIMIT_S + WALL_LIMIT_PER_STEP_S per step).
     """
     check_coupling(coupling)
     if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
@@ -294,6 +302,7 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
             raise ValueError(f"initialisation failed: {exc}") from exc
         do_steps = [(inst, inst.slave.dll.fmi2DoStep, inst.slave.component) for inst in order]
         wall = _time.perf_counter()
+        deadline = wall + (WALL_LIMIT_S + WALL_LIMIT_PER_STEP_S * n_steps if max_wall_s is None else max_wall_s)
         k = 0
         try:
             for k in range(n_steps + 1):
@@ -309,8 +318,13 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
                     status = do_step(component, t, step, fmi2True)
                     if status > fmi2Warning:
                         raise _FmiCallFailed(inst.name, "fmi2DoStep", status)
-                if progress is not None and k % 1000 == 0:
-                    progress(t)
+                if k % 100 == 0:
+                    if progress is not None and k % 1000 == 0:
+                        progress(t)
+                    if _time.perf_counter() > deadline:
+                        completed, message, kept = False, (f"wall-clock limit of {deadline - wall:.3g} s exceeded at "
+                                                           f"t = {t:.6g} s (step {k} of {n_steps})"), k + 1
+                        break
         except _FmiCallFailed as exc:
             completed, message = False, f"{exc} at t = {start_time + k * step:.6g} s"
             kept = k + 1 if exc.function == "fmi2DoStep" else k  # a failed exchange leaves row k incomplete

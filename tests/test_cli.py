@@ -2,19 +2,30 @@
 
 import json
 
-from flexarm.beam import clamped_free_frequencies
+import numpy as np
+
+from flexarm.beam import euler_bernoulli_frequencies
 from harness.cli import main
-from flexarm.model import build_model, locked_joint_frequencies
+from flexarm.model import build_model
 from flexarm.params import ArmParameters
 
 
 def test_modes_json_matches_the_model(capsys):
     assert main(["modes", "--elements", "3", "--joints", "0.1", "0.2", "0.3", "--payload", "5", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    model = build_model(ArmParameters(n_elements=3, payload_mass=5.0))
-    assert out["arm_hz"] == locked_joint_frequencies(model, [0.1, 0.2, 0.3]).tolist()
-    assert out["links_hz"] == [clamped_free_frequencies(link).tolist() for link in model.links]
-    assert len(out["arm_hz"]) == model.n_elastic
+    params = ArmParameters(n_elements=3, payload_mass=5.0)
+    model = build_model(params)
+    assert len(out["arm_hz"]) == model.n_elastic and len(out["links_hz"]) == 3
+    # independently of the FEM: Euler-Bernoulli's clamped-free frequencies; n_e = 3 is measured +0.010 %,
+    # +0.33 %, +1.25 % above them on modes 1-3 (FEM stiffening), asserted within 2x that and above
+    for i, hz in enumerate(out["links_hz"]):
+        exact = euler_bernoulli_frequencies(params.lengths[i], params.areas[i], params.youngs_modulus[i],
+                                            params.density[i], params.second_moments[i], 3)
+        excess = np.array(hz[:3]) / exact - 1.0
+        assert np.all(excess > 0) and np.all(excess < [2e-4, 6.6e-3, 2.5e-2]), excess
+    # the locked arm's lowest mode lies below every link's clamped one (the links' roots are not clamped)
+    assert 0 < out["arm_hz"][0] < min(hz[0] for hz in out["links_hz"])
+    assert out["arm_hz"] == sorted(out["arm_hz"])
 
 
 def test_bad_input_prints_one_line_and_exits_non_zero(capsys):

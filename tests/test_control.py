@@ -204,10 +204,12 @@ def test_interpolator_matches_trajectory_interpolate(flex):
     rng = np.random.default_rng(0)
     for t in np.concatenate([rng.uniform(-0.2, 0.4, 20), traj.times[[0, 1, 200, -1]], [-5.0, 5.0]]):
         sample = ref(t)
-        if hasattr(traj, "interpolate"):
-            expected = traj.interpolate(t)
-            for name in sample._fields:
-                np.testing.assert_allclose(getattr(sample, name), expected[name], rtol=1e-14, atol=1e-15)
+        expected = traj.interpolate(t)
+        for name in sample._fields:
+            np.testing.assert_allclose(getattr(sample, name), expected[name], rtol=1e-14, atol=1e-15)
+        # independently of both: np.interp per column (holds the end samples outside the grid too)
+        np.testing.assert_allclose(sample.q_f, [np.interp(t, traj.times, c) for c in traj.q_f.T], rtol=1e-13,
+                                   atol=1e-15)
     # exact at the samples, linear between, held outside
     np.testing.assert_array_equal(ref(traj.times[17]).q_rd, traj.q_rd[17])
     np.testing.assert_allclose(ref(traj.times[17] + 0.25 * H).q_f, 0.75 * traj.q_f[17] + 0.25 * traj.q_f[18],

@@ -125,7 +125,8 @@ def test_learning_agrees_with_an_independent_boundary_value_solver(paper_traject
     assert sol.success, sol.message
     diff = np.abs(sol.sol(t)[:m].T - paper_trajectory.q_f).max() / np.abs(paper_trajectory.q_f).max()
     print(f"solve_bvp vs learning: max |difference| / max |q_f| = {diff:.2e}")
-    assert diff < 0.01
+    # measured 3.1e-9 (solve_bvp tol 1e-6); stage 1's own q_f moves by ~3e-9 of max |q_f| between numpy versions
+    assert diff < 3e-8
 
 
 def _y_derivatives(model, trajectory):

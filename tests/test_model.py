@@ -164,8 +164,9 @@ def energy_initial_condition(model):
 
 def test_energy_conserved_without_damping_and_torque():
     """Undamped, unforced arm: the total energy T + U is a first integral of the equations of motion, so an
-    accurate integration of forward_dynamics (DOP853, rtol 1e-10, atol 1e-12, 10 s) must keep it to < 1e-6
-    relative. A wrong V (not the Christoffel form of M) or a K/M inconsistency shows up as a secular drift."""
+    accurate integration of forward_dynamics (DOP853, rtol 1e-10, atol 1e-12, 10 s) keeps it: measured 5.9e-12
+    relative, asserted < 5e-11 (8x; DOP853's own error at this rtol). A wrong V (not the Christoffel form of M)
+    or a K/M inconsistency shows up as a secular drift."""
     model = fm.build_model(PAPER.replace(damping_ratio=0.0))
     n = model.n_dof
     q0, qd0 = energy_initial_condition(model)
@@ -188,13 +189,14 @@ def test_energy_conserved_without_damping_and_torque():
     print(f"E0 = {energy[0]:.6g} J (strain {strain[0]:.4g} J, strain range {strain.min():.3g}..{strain.max():.3g} J)"
           f", max relative drift over 10 s = {drift:.3e}, {sol.nfev} rhs calls, {wall:.2f} s")
     assert strain.max() - strain.min() > 0.5  # energy really is exchanged between the rigid and elastic parts
-    assert drift < 1e-6
+    assert drift < 5e-11
 
 
 def test_power_balance_with_torque_damping_and_payload():
     """With structural damping (zeta = 1 %), a 5 kg payload and a smooth torque profile, the work-energy
-    theorem  E(t) - E(0) = int tau . q_r' dt - int q'^T D q' dt  holds (< 1e-5 relative). The two power
-    integrals are integrated with the state (augmented ODE), so there is no quadrature error."""
+    theorem  E(t) - E(0) = int tau . q_r' dt - int q'^T D q' dt  holds: measured 1.2e-13 relative, asserted
+    < 1e-12 (8x). The two power integrals are integrated with the state (augmented ODE), so there is no
+    quadrature error."""
     model = fm.build_model(PAPER.replace(payload_mass=5.0))
     n = model.n_dof
     acc = fast_forward_dynamics(model)
@@ -224,12 +226,13 @@ def test_power_balance_with_torque_damping_and_payload():
     print(f"work {work[-1]:.6g} J, dissipated {dissipated[-1]:.6g} J, dE {energy[-1] - energy[0]:.6g} J, "
           f"max |balance residual| / {scale:.4g} J = {rel:.3e}")
     assert dissipated[-1] > 1e-3 * scale  # the damping really does work
-    assert rel < 1e-5
+    assert rel < 1e-12
 
 
 def test_power_balance_under_gravity():
     """Same balance with a non-zero in-plane gravity: E includes the gravity potential, so the g(q) of the
-    dynamics must be consistent with potential_energy (1 s, zeta = 1 %, no torque; < 1e-5 relative)."""
+    dynamics must be consistent with potential_energy (1 s, zeta = 1 %, no torque): measured 2.1e-15
+    relative, asserted < 2e-14."""
     model = fm.build_model(PAPER.replace(gravity=(0.5, -2.0)))
     n = model.n_dof
     acc = fast_forward_dynamics(model)
@@ -249,7 +252,7 @@ def test_power_balance_under_gravity():
     rel = np.max(np.abs(energy - energy[0] + dissipated)) / np.max(kinetic)
     print(f"kinetic energy gained {kinetic[-1]:.5g} J, dissipated {dissipated[-1]:.4g} J, balance error {rel:.3e}")
     assert kinetic[-1] > 10.0  # the arm really falls
-    assert rel < 1e-5
+    assert rel < 2e-14
 
 
 # ------------------------------------------------------------------------- 4. Lagrangian structure of M, V, g
@@ -258,7 +261,8 @@ def test_power_balance_under_gravity():
 def test_coriolis_vector_is_christoffel_form_of_mass_matrix(case):
     """V(q, q') must be the Coriolis/centrifugal vector of the kinetic energy 1/2 q'^T M(q) q':
     V_i = sum_jk Gamma_ijk q'_j q'_k with Gamma_ijk = 1/2 (dM_ij/dq_k + dM_ik/dq_j - dM_jk/dq_i), the derivatives
-    of M taken by central differences (relative error < 1e-6 at random states)."""
+    of M taken by central differences (eps = 1e-6): measured 3e-10 to 9e-10 relative at random states (the
+    differences' truncation and round-off), asserted < 5e-9."""
     model = fm.build_model(STRUCTURE_CASES[case])
     rng = np.random.default_rng(1)
     worst = 0.0
@@ -270,7 +274,7 @@ def test_coriolis_vector_is_christoffel_form_of_mass_matrix(case):
         v = fm.coriolis_centrifugal(model, q, qd)
         worst = max(worst, np.linalg.norm(v - v_fd) / np.linalg.norm(v))
     print(f"{case}: n_dof {model.n_dof}, max relative error of V vs Christoffel form {worst:.2e}")
-    assert worst < 1e-6
+    assert worst < 5e-9
 
 
 @pytest.mark.parametrize("case", list(STRUCTURE_CASES))
@@ -508,3 +512,53 @@ def test_locked_joint_frequencies_spectrum():
     np.testing.assert_allclose(f8[:3], f4[:3], rtol=1e-3)
     # The first mode of the arm lies below the first clamped-free mode of link 1 (the arm is longer/heavier).
     assert f2[0] < clamped_free_frequencies(fm.build_model(PAPER).links[0])[0]
+
+
+# ------------------------------------------------------------- 7. constants of build_model, independently
+
+@pytest.mark.parametrize("n_elements", [1, 2, 4])
+def test_static_tip_deflection_is_the_cantilever_formula(n_elements):
+    """The assembled elastic stiffness of each link (E, I, L as build_model passes them) against the
+    cantilever's static tip deflection under a unit tip force, L^3 / (3 E I): cubic Hermite elements are exact
+    for it, so it holds to round-off (measured <= 3.3e-14 relative); a 1 % error in E, I or L is 1e-2 to 3e-2."""
+    params = PAPER.replace(n_elements=n_elements)
+    model = fm.build_model(params)
+    f = model.elastic
+    compliance = np.linalg.inv(model.stiffness[f, f])
+    for i in range(model.n_links):
+        load = model.tip_deflection_map[i]  # virtual work of a unit force at the tip of link i
+        deflection = model.tip_deflection_map[i] @ compliance @ load
+        exact = params.lengths[i] ** 3 / (3.0 * params.youngs_modulus[i] * params.second_moments[i])
+        assert deflection == pytest.approx(exact, rel=1e-12)
+
+
+def test_payload_is_a_point_mass_at_the_exact_tip():
+    """M(q) with a tip payload m_p minus M(q) without it is m_p J^T J, J the Jacobian of the exact FEM tip
+    (tip_position, differentiated by central differences here): every payload term of build_model at once.
+    Measured agreement 2.5e-10 of ||m_p J^T J|| (the differences' truncation); asserted 1e-8."""
+    rng = np.random.default_rng(3)
+    base = fm.build_model(PAPER)
+    loaded = fm.build_model(PAPER.replace(payload_mass=5.0))
+    for _ in range(3):
+        q = np.concatenate([rng.uniform(-1.0, 1.0, base.n_links), rng.normal(0.0, 0.02, base.n_elastic)])
+        eps = 1e-6
+        jac = np.stack([(fm.tip_position(base, q + eps * e) - fm.tip_position(base, q - eps * e)) / (2 * eps)
+                        for e in np.eye(base.n_dof)], axis=1)
+        added = fm.mass_matrix(loaded, q) - fm.mass_matrix(base, q)
+        expected = 5.0 * jac.T @ jac
+        assert np.abs(added - expected).max() < 1e-8 * np.abs(expected).max()
+
+
+def test_motor_inertia_adds_the_reflected_rotor_on_each_joint_rate():
+    """Geared motors add exactly diag(motor_inertia) to M (on the relative joint rates), wherever the arm is."""
+    from flexarm.params import PAPER_ARM
+
+    rng = np.random.default_rng(4)
+    bare = fm.build_model(PAPER_ARM.replace(motor_inertia=(0.0, 0.0, 0.0)))
+    geared = fm.build_model(PAPER_ARM)
+    for _ in range(3):
+        q = np.concatenate([rng.uniform(-1.0, 1.0, bare.n_links), rng.normal(0.0, 0.02, bare.n_elastic)])
+        added = fm.mass_matrix(geared, q) - fm.mass_matrix(bare, q)
+        expected = np.zeros_like(added)
+        expected[:3, :3] = np.diag(PAPER_ARM.motor_inertia)
+        np.testing.assert_allclose(added, expected, rtol=0, atol=1e-9 * max(PAPER_ARM.motor_inertia))

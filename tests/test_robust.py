@@ -129,3 +129,40 @@ def test_bounds_are_frozen():
 def test_gain_argument_validation(a, n):
     with pytest.raises(ValueError):
         robust_gains(a, n=n)
+
+
+def test_measured_bounds_on_the_paper_trajectory(paper_trajectory):
+    """The README's robust-bound figures on the paper trajectory (stage 1, T = 12 s), computed here from the
+    joint block of M directly (eigenvalues of M_rr at 0 and 5 kg, the extremes: the payload only adds
+    inertia) and Eq. 27 written out, against flexarm.uncertainty and the pinned figures mu1 = 103,
+    mu2 = 147 kg m^2, ||Delta|| <= 0.67, c = 0.44 rad/s^2, a > 1.07 (README rounding)."""
+    import math
+
+    from flexarm.model import build_model, dynamics_terms
+    from flexarm.params import PAPER_ARM
+    from flexarm.uncertainty import robust_bounds_along_trajectory
+
+    every = 20
+    q = np.concatenate([paper_trajectory.q_rd, paper_trajectory.q_f], axis=1)[::every]
+    n = PAPER_ARM.n_links
+    blocks = {}
+    for payload in (0.0, 5.0):
+        model = build_model(PAPER_ARM.replace(payload_mass=payload))
+        blocks[payload] = dynamics_terms(model, q, np.zeros_like(q))[0][:, :n, :n]
+    lam_min = {p: np.linalg.eigvalsh(m)[:, 0] for p, m in blocks.items()}
+    mu1, mu2 = lam_min[0.0].min(), lam_min[5.0].max()  # 1 / max ||M_rr^-1||, 1 / min ||M_rr^-1||
+    delta = np.linalg.norm(np.linalg.solve(blocks[5.0], blocks[0.0]) - np.eye(n), ord=2, axis=(1, 2)).max()
+    c = np.linalg.norm(paper_trajectory.q_rd_ddot, axis=1).max()
+    beta = 0.1
+    a_bound = 1.0 + (beta + 2.0 * math.sqrt(beta * beta + beta * (mu1 + mu2) * c)) / mu1  # Eq. 27
+
+    out = robust_bounds_along_trajectory(PAPER_ARM, paper_trajectory, every=every)["bounds"]["joint_block"]
+    # the library's sweep over 0, 1, ..., 5 kg has the same extremes (round-off: measured <= 1e-15 relative)
+    for mine, theirs in ((mu1, out["mu1"]), (mu2, out["mu2"]), (delta, out["delta_norm_max"]),
+                         (a_bound, out["a_lower_bound"])):
+        assert mine == pytest.approx(theirs, rel=1e-12)
+    # pinned figures at the README's rounding (they move with stage 1 by ~1e-8 relative, measured)
+    assert mu1 == pytest.approx(103, abs=0.5) and mu2 == pytest.approx(147, abs=0.5)
+    assert delta == pytest.approx(0.67, abs=0.005) and delta < 1.0  # Eq. 17 holds
+    assert c == pytest.approx(0.44, abs=0.005)
+    assert a_bound == pytest.approx(1.07, abs=0.005) and a_bound < 38.0  # the design's a = 38 is admissible

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from flexarm.baseline import rigid_inverse_trajectory
-from flexarm.control import ControllerSettings, control_law
+from flexarm.control import ControllerSettings
 from flexarm.integrator import IntegratorSettings, initial_state, simulate_open_loop
-from flexarm.model import build_model, tip_position
+from flexarm.model import all_terms, build_model, tip_position
 from flexarm.metrics import tracking_metrics
 from flexarm.params import ArmParameters
 from flexarm.reference import CircleTrajectory
@@ -54,8 +54,7 @@ def test_baseline_trajectory(trajectory):
     assert trajectory.metadata["kind"] == "rigid_inverse"
     assert trajectory.metadata["arm"]["n_elements"] == 0
     assert trajectory.metadata["window_s"] == {"pre": 0.5, "post": pytest.approx(0.5)}
-    if hasattr(trajectory, "validate"):
-        trajectory.validate()
+    trajectory.validate()
 
 
 def test_metrics_keys(exact):
@@ -87,11 +86,24 @@ def test_zero_order_hold(trajectory):
     np.testing.assert_allclose(qs[::4], res.q, rtol=0, atol=1e-12)
     np.testing.assert_allclose(qds[::4], res.qd, rtol=0, atol=1e-10)
     nominal = build_model(RIGID)
-    for k in (0, 250, 999):
-        expected = control_law(nominal, trajectory, ControllerSettings(), res.times[k], res.q_r[k], res.qd[k, :3],
-                               lead=H / 2)
-        np.testing.assert_array_equal(res.tau[k], expected)
+    for k in (550, 750, 999):  # in motion (t >= 0); Eq. 8 assembled here, not through control_law's compiled path
+        expected = hand_assembled_eq8(nominal, trajectory, res.times[k], res.q_r[k], res.qd[k, :3], lead=H / 2)
+        # round-off of the two summation orders: measured <= 6e-14 of the largest torque, asserted 1e-12
+        assert np.abs(expected).max() > 0.05  # N.m: the arm is accelerating
+        np.testing.assert_allclose(res.tau[k], expected, rtol=0, atol=1e-12 * np.abs(expected).max())
     assert np.abs(np.diff(res.tau[500:], axis=0)).max() > 0  # the torque does change from step to step
+
+
+def hand_assembled_eq8(nominal, trajectory, t, q_r, qd_r, lead, kp=152.0, kv=76.0):
+    """Eq. 8 on a rigid nominal model from its parts: errors at t, the reference read at t + lead by np.interp,
+    the measured state carried along the reference (q_rd(t + lead) - e), tau = M (q_rd'' + Kp e + Kv e') + V + g."""
+    def at(field, time):
+        return np.array([np.interp(time, trajectory.times, column) for column in getattr(trajectory, field).T])
+
+    e, e_dot = at("q_rd", t) - q_r, at("q_rd_dot", t) - qd_r
+    q, qd = at("q_rd", t + lead) - e, at("q_rd_dot", t + lead) - e_dot
+    M, V, G = all_terms(q, qd, *nominal.kernel)
+    return M @ (at("q_rd_ddot", t + lead) + kp * e + kv * e_dot) + V + G
 
 
 def test_exact_model_tracks_to_sampling_error(exact):

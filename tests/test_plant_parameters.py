@@ -1,0 +1,96 @@
+"""Setting a physical parameter on the plant FMU's slave changes its physics, to what the library's plant gives
+for the changed ArmParameters (independent of the slave's plumbing): a parameter that is ignored or routed to
+the wrong field fails here. The slave runs as a plain module (``flexarm_fmu.plant``) with a build.json written
+here, so no FMU build is needed; tests/test_fmu_build.py checks the same through a built FMU."""
+
+import json
+
+import numpy as np
+import pytest
+
+import flexarm
+import flexarm_fmu.plant
+from flexarm.model import build_model
+from flexarm.params import PAPER_ARM
+from flexarm.plant import ArmPlant
+
+Q0 = (1.0516849528691645, -0.7877599413163217, -0.8550927284751049)  # the paper trajectory's first joint angles
+T0, STEP, N_STEPS = -0.5, 1e-3, 120
+TAU = np.array([400.0, -150.0, 30.0])  # N.m: bends every link within 0.12 s
+
+
+@pytest.fixture(scope="module")
+def resources(tmp_path_factory):
+    path = tmp_path_factory.mktemp("plant_resources")
+    config = {"start_time": T0, "stop_time": 12.5, "step_size": STEP, "q0": list(Q0), "duration_s": 12.0,
+              "flexarm_version": flexarm.__version__, "arm": PAPER_ARM.to_dict(), "role": "plant",
+              "slave_class": "FlexArmPlant", "slave_module": "plant"}
+    (path / "build.json").write_text(json.dumps(config))
+    return str(path)
+
+
+def run_slave(resources, values: dict) -> np.ndarray:
+    """(q, tip, w_tip) after N_STEPS of TAU from rest, with the start values ``values`` set on the slave."""
+    slave = flexarm_fmu.plant.FlexArmPlant(instance_name="parameters", resources=resources)
+    vrs = {v.name: vr for vr, v in slave.vars.items()}
+    slave.setup_experiment(T0, None, None)
+    for name, value in values.items():
+        slave.set_real([vrs[name]], [value])
+    slave.enter_initialization_mode()
+    assert slave.exit_initialization_mode() is True
+    slave.set_real([vrs[f"tau[{i + 1}]"] for i in range(3)], list(TAU))
+    t = T0
+    for _ in range(N_STEPS):
+        assert slave.do_step(t, STEP) is True
+        t += STEP
+    names = [f"q[{i}]" for i in (1, 2, 3)] + ["tip_x", "tip_y"] + [f"w_tip[{i}]" for i in (1, 2, 3)]
+    return np.array(slave.get_real([vrs[n] for n in names]))
+
+
+def run_library(arm, q0=Q0) -> np.ndarray:
+    model = build_model(arm)
+    plant = ArmPlant(model, np.array(q0, float), time=T0)
+    for _ in range(N_STEPS):
+        plant.step(TAU, STEP)
+    out = plant.outputs
+    return np.concatenate([out.q, out.tip, out.w_tip])
+
+
+def _per_link(field, i, factor):
+    values = list(getattr(PAPER_ARM, field))
+    values[i] *= factor
+    return tuple(values)
+
+
+CHANGES = [  # (FMU start values, the same change as ArmParameters fields)
+    ({"youngs_modulus": PAPER_ARM.youngs_modulus[0] * 1.01}, {"youngs_modulus": (PAPER_ARM.youngs_modulus[0] * 1.01,) * 3}),
+    ({"density": PAPER_ARM.density[0] * 1.01}, {"density": (PAPER_ARM.density[0] * 1.01,) * 3}),
+    ({"damping_ratio": PAPER_ARM.damping_ratio * 1.1}, {"damping_ratio": PAPER_ARM.damping_ratio * 1.1}),
+    ({"payload_mass": 0.1}, {"payload_mass": 0.1}),
+] + [({f"{name}[{i + 1}]": getattr(PAPER_ARM, field)[i] * 1.01}, {field: _per_link(field, i, 1.01)})
+     for name, field in (("length", "lengths"), ("area", "areas"), ("motor_inertia", "motor_inertia"))
+     for i in range(3)]
+
+
+@pytest.fixture(scope="module")
+def nominal(resources):
+    return run_slave(resources, {})
+
+
+def test_nominal_slave_is_the_library_plant(nominal):
+    # same code path, same numbers: round-off only (measured 0)
+    np.testing.assert_allclose(nominal, run_library(PAPER_ARM), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("values, fields", CHANGES, ids=[next(iter(c[0])) for c in CHANGES])
+def test_parameter_changes_the_physics(resources, nominal, values, fields):
+    perturbed = run_slave(resources, values)
+    arm = PAPER_ARM.replace(**fields, second_moments=None)  # the slave derives I from the solid circular section
+    expected = run_library(arm)
+    # the slave is the library plant of the changed arm (round-off: measured 0) ...
+    np.testing.assert_allclose(perturbed, expected, rtol=0, atol=1e-12)
+    # ... and that differs from the nominal arm by far more than round-off: the change reached the physics
+    # (measured after 0.12 s, largest change of q (rad), tip or w_tip (m): 1.8e-5 (area[1] +1 %) to 0.039
+    # (length[1] +1 %); 1e-6 is 18x below the smallest, 1e6x above round-off)
+    effect = np.max(np.abs(perturbed - nominal))
+    assert effect > 1e-6, f"{values}: effect {effect:.3g}"
