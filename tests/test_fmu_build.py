@@ -153,3 +153,43 @@ def test_the_slaves_are_plain_modules(built_fmus, tmp_path):
     assert slave.do_step(-0.5, 1e-3) is True
     assert slave.get_real([vrs["dq[1]"]])[0] > 0.0  # the torque turned joint 1
     assert slave.get_string([vrs["flexarm_version"]]) == [flexarm.__version__]
+
+
+def test_plant_parameters_change_the_built_fmus_physics(built_fmus):
+    """Through the built FMU (fmpy, the vendored library): setting youngs_modulus, density, length, area,
+    motor_inertia or damping_ratio makes the plant the library's plant of the changed arm (round-off: measured
+    0) and moves it by far more than round-off (>= 1.8e-5 after 0.12 s, measured; tests/test_plant_parameters.py
+    checks every parameter on the slave module itself)."""
+    from test_plant_parameters import CHANGES, N_STEPS, STEP, T0, TAU, run_library
+
+    from flexarm.params import PAPER_ARM
+
+    fmu = built_fmus["plant"]["path"]
+    names = [f"q[{i}]" for i in (1, 2, 3)] + ["tip_x", "tip_y"] + [f"w_tip[{i}]" for i in (1, 2, 3)]
+
+    def run(values):
+        s, vr, _ = H.slave(fmu, "parameters")
+        s.setupExperiment(startTime=T0)
+        for name, value in values.items():
+            s.setReal([vr[name]], [value])
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        s.setReal([vr[f"tau[{i}]"] for i in (1, 2, 3)], list(TAU))
+        for k in range(N_STEPS):
+            s.doStep(T0 + k * STEP, STEP)
+        out = np.array(s.getReal([vr[n] for n in names]))
+        s.terminate()
+        s.freeInstance()
+        return out
+
+    s, vr, _ = H.slave(fmu, "q0")
+    q0 = s.getReal([vr[f"q0[{i}]"] for i in (1, 2, 3)])  # the FMU's own start posture (its stage-1 file's)
+    s.freeInstance()
+    nominal = run({})
+    np.testing.assert_allclose(nominal, run_library(PAPER_ARM, q0), rtol=0, atol=1e-12)
+    chosen = {"youngs_modulus", "density", "damping_ratio", "length[1]", "area[3]", "motor_inertia[2]"}
+    for values, fields in (c for c in CHANGES if next(iter(c[0])) in chosen):
+        perturbed = run(values)
+        np.testing.assert_allclose(perturbed, run_library(PAPER_ARM.replace(**fields, second_moments=None), q0),
+                                   rtol=0, atol=1e-12, err_msg=str(values))
+        assert np.max(np.abs(perturbed - nominal)) > 1e-6, values

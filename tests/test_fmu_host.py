@@ -86,10 +86,10 @@ def _max_rms(error):
 
 def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
     """libcosim (C++ master, fixed-step Jacobi) runs the paper scenario (Mp = 0 and 5 kg, the whole window,
-    1 ms). Its tip-error figures agree with flexarm.simulate's in-process loop within 5 % when both couple
+    1 ms). Its tip-error figures agree with flexarm.simulate's in-process loop to round-off when both couple
     the same way (Jacobi: the torque applied over [t_k, t_k + h] was computed from the measurement of
     t_{k-1}); the effect of that one-step delay is the Jacobi vs Gauss-Seidel difference of the in-process
-    loop. The exact tip also agrees with the project's fmpy master in Jacobi order within 1e-6 m (Mp = 0)."""
+    loop. The exact tip also agrees with the project's fmpy master in Jacobi order to round-off (Mp = 0)."""
     pytest.importorskip("libcosimpy")
     from flexarm.control import ControllerSettings
     from flexarm.params import PAPER_ARM
@@ -119,8 +119,10 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
                      f"in-process Jacobi {jac_max:.4g} / {jac_rms:.4g} m, in-process Gauss-Seidel {gs_max:.4g} / "
                      f"{gs_rms:.4g} m (delay effect x{jac_max / gs_max:.3g} on the max); "
                      f"|tip libcosim - in-process Jacobi| max {np.abs(tip - loops['jacobi'].tip[:m]).max():.3g} m")
-        assert abs(cosim_max - jac_max) <= 0.05 * jac_max
-        assert abs(cosim_rms - jac_rms) <= 0.05 * jac_rms
+        # same law, same coupling, both plants start undeformed: the figures agree to round-off
+        # (measured: tips 3.2e-14 / 5.8e-14 m apart at 0 / 5 kg, 2.5e-11 of the 1.3 mm error)
+        assert abs(cosim_max - jac_max) <= 1e-9 * jac_max
+        assert abs(cosim_rms - jac_rms) <= 1e-9 * jac_rms
         if payload == 0.0:
             master = fmu_loop(str(built_fmus["plant"]["path"]), str(built_fmus["controller"]["path"]),
                               coupling="jacobi")
@@ -128,5 +130,5 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
             master_tip = np.stack([master.result["plant.tip_x"], master.result["plant.tip_y"]], axis=1)[:m]
             diff = np.abs(tip - master_tip).max()
             lines.append(f"|tip libcosim - fmpy master Jacobi| max {diff:.3g} m")
-            assert diff < 1e-6
+            assert diff < 1e-12  # measured 3.2e-14 m
     print("\n" + "\n".join(lines))

@@ -21,13 +21,15 @@ def test_closed_loop_matches_in_process_simulation(built_fmus, reference_loop):
     print(f"\nGauss-Seidel FMU loop vs simulate_closed_loop: max |tip diff| = {tip_diff:.3g} m; "
           f"wall {r['wall']:.2f} s = {r['wall'] / N_STEPS * 1e6:.0f} us/step, real-time factor "
           f"{N_STEPS * 1e-3 / r['wall']:.2f}")
-    assert tip_diff < 1e-6
-    assert np.abs(r["q"][:, :3] - ref.q[:, :3]).max() < 1e-6
+    # the same code on both sides, both starting undeformed at rest: round-off (measured 1.8e-15 m)
+    assert tip_diff < 1e-12
+    assert np.abs(r["q"][:, :3] - ref.q[:, :3]).max() < 1e-12
     # controller's own reference output is the trajectory's
     assert np.abs(r["tip_ref"] - ref.tip_desired).max() < 1e-12
     # the loop really tracks (moving part of the circle starts at t = 0)
     tip_error = np.linalg.norm(r["tip"] - r["tip_ref"], axis=1)
-    assert tip_error.max() < 1e-3
+    print(f"tip error max over the first 1.5 s: {tip_error.max():.3g} m")
+    assert tip_error.max() < 3e-8  # measured 5.9e-9 m over these 1.5 s (0.315 um over the whole window)
 
 
 def _drive(P, pv, C, cv, t0, n, h=1e-3):
