@@ -89,9 +89,9 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
     1 ms). It reads tau after the step, before q, dq are set, so the controller takes them as one step old
     and predicts the joint state (input_delay_steps = -1, detected). Issue 14's targets: at 0 kg the tip
     within 10 um of its reference (1.295 mm without the prediction), at 5 kg no worse than the uncompensated
-    Jacobi loop (51.19 mm). Its tip-error figures agree with flexarm.simulate's in-process loop within 5 %
+    Jacobi loop (51.19 mm). Its tip-error figures agree with flexarm.simulate's in-process loop to round-off
     when both couple the same way (Jacobi with the same compensation), and the exact tip agrees with the
-    project's fmpy master in Jacobi order within 1e-6 m (Mp = 0)."""
+    project's fmpy master in Jacobi order to round-off (Mp = 0)."""
     pytest.importorskip("libcosimpy")
     from flexarm.control import ControllerSettings
     from flexarm.params import PAPER_ARM
@@ -123,8 +123,10 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
                      + f"; |tip libcosim - in-process compensated| max "
                        f"{np.abs(tip - loops['compensated'].tip[:m]).max():.3g} m")
         comp_max, comp_rms = figures["compensated"]
-        assert abs(cosim_max - comp_max) <= 0.05 * comp_max
-        assert abs(cosim_rms - comp_rms) <= 0.05 * comp_rms
+        # same law, same coupling and compensation, both plants start undeformed: the figures agree to round-off
+        # (measured: tips 4e-14 m apart)
+        assert abs(cosim_max - comp_max) <= 1e-9 * comp_max
+        assert abs(cosim_rms - comp_rms) <= 1e-9 * comp_rms
         assert cosim_max <= figures["jacobi"][0]  # no worse than without the prediction (5 kg: 51.19 mm)
         if payload == 0.0:
             assert cosim_max < 10e-6  # issue 14's target; measured 0.315 um (Gauss-Seidel: 0.315 um)
@@ -134,5 +136,5 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
             master_tip = np.stack([master.result["plant.tip_x"], master.result["plant.tip_y"]], axis=1)[:m]
             diff = np.abs(tip - master_tip).max()
             lines.append(f"|tip libcosim - fmpy master Jacobi| max {diff:.3g} m")
-            assert diff < 1e-6
+            assert diff < 1e-12  # measured 3.2e-14 m
     print("\n" + "\n".join(lines))
