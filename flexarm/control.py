@@ -187,14 +187,22 @@ def _eq8_sampled(packed, t_start, step, t, lead, q_r, qd_r, kp, kv, feedforward,
                  reference_state, *kernel):
     """Eq. 8 at time t from the packed trajectory (TrajectorySample order): the error at t, the file's terms
     and the configuration estimate at t + lead (see control_terms), in one compiled call."""
-    n = q_r.shape[0]
-    m = (packed.shape[1] - 4 * n - 2) // 3
     now = np.empty(packed.shape[1])
     grid_row(packed, t_start, step, t, now)
     ahead = now
     if lead != 0.0:
         ahead = np.empty(packed.shape[1])
         grid_row(packed, t_start, step, t + lead, ahead)
+    return eq8_rows(now, ahead, lead, q_r, qd_r, kp, kv, feedforward, feedback, predict_state, reference_state,
+                    *kernel)
+
+
+@numba.njit(cache=True)
+def eq8_rows(now, ahead, lead, q_r, qd_r, kp, kv, feedforward, feedback, predict_state, reference_state, *kernel):
+    """Eq. 8 from the trajectory rows at t (``now``) and t + lead (``ahead``, packed in TrajectorySample order):
+    what ``_eq8_sampled`` does once it has read them; ``flexarm.payload`` gives it rows of a payload family."""
+    n = q_r.shape[0]
+    m = (now.shape[0] - 4 * n - 2) // 3
     e = now[:n] - q_r
     ed = now[n:2 * n] - qd_r
     q = np.empty(n + m)

@@ -94,3 +94,23 @@ def plot_closed_loop(result, directory, tag: str) -> list[Path]:
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
     return paths
+
+
+def plot_payload_estimate(times, estimate, truth_kg: float, path) -> Path:
+    """The online payload estimate's time history against the plant's payload (PNG at ``path``)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.4, 3.6))
+    ax.plot(times, estimate, label="estimate")
+    ax.axhline(truth_kg, color="k", ls="--", lw=0.8, label=f"plant payload {truth_kg:g} kg")
+    ax.axhspan(0.98 * truth_kg, 1.02 * truth_kg, color="0.85", label="+-2 %")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("payload (kg)")
+    ax.set_title("online payload estimate (adaptive variant)")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

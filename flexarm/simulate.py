@@ -11,7 +11,9 @@ Variants (``run_variant``), all on the paper arm as the plant (n_e = 2 by defaul
 * ``"rigid"``: rigid-inverse baseline (``flexarm.baseline``) with the Eq. 8 law on the n_e = 0 nominal
   model, Kp = 152, Kv = 76;
 * ``"feedforward"``: stable-inversion trajectory, Eq. 7 compensator only (feedback off);
-* ``"robust"``: stable-inversion trajectory with Eq. 8, Kp = 152, Kv = 76.
+* ``"robust"``: stable-inversion trajectory with Eq. 8, Kp = 152, Kv = 76;
+* ``"adaptive"``: the robust law with the feedforward scheduled on an online payload estimate started at 0 kg
+  (``flexarm.payload``), along a payload family (default stage 1 at 0, 2.5 and 5 kg).
 
 The stable-inversion trajectory is passed in (``trajectory_si``); it is produced by ``flexarm.inversion``.
 
@@ -48,7 +50,8 @@ from .trajectory import Trajectory
 
 __all__ = ["SimulationResult", "ClosedLoopError", "simulate_closed_loop", "run_variant", "VARIANTS"]
 
-VARIANTS = ("rigid", "feedforward", "robust")
+VARIANTS = ("rigid", "feedforward", "robust", "adaptive")
+ADAPTIVE_PAYLOADS = (0.0, 2.5, 5.0)  # kg: the family the adaptive variant is given when none is passed
 
 
 class ClosedLoopError(RuntimeError):
@@ -80,6 +83,7 @@ class SimulationResult(LoopTrace):
     payload_kg: float
     variant: str | None = None
     info: dict = field(default_factory=dict)
+    payload_estimate: np.ndarray | None = None  # (N+1,) kg: what a payload-scheduled controller used, else None
 
     def window(self, t0: float, t1: float) -> np.ndarray:
         """Boolean mask of the samples with t0 <= t <= t1."""
@@ -117,7 +121,7 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
                          integrator_settings: IntegratorSettings | None = None,
                          variant: str | None = None, t_end: float | None = None,
                          max_joint_error: float = 1.0, record_every: int = 1,
-                         coupling: str = "gauss-seidel") -> SimulationResult:
+                         coupling: str = "gauss-seidel", controller=None) -> SimulationResult:
     """Sampled-data closed loop of the Eq. 8 law on the FEM plant over the trajectory window.
 
     plant_params: the plant (its own mesh; ``payload`` overrides its payload_mass if given).
@@ -132,6 +136,8 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
     ``coupling``: "gauss-seidel" (default) measures at t_k and applies the torque over [t_k, t_k + h];
     "jacobi" is what a master that exchanges all outputs after each step does (libcosim, the fmpy master's
     Jacobi order): the controller at t_k sees the measurement of t_{k-1} (t_0 at k = 0), one step of delay.
+    ``controller``: a prebuilt controller for the trajectory (``flexarm.payload.PayloadController``) instead of
+    ``ArmController(nominal, trajectory, settings)``; its payload estimate is recorded.
     """
     check_coupling(coupling)
     if not (np.isfinite(step) and step > 0):
@@ -157,7 +163,8 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
     if isinstance(record_every, bool) or int(record_every) != record_every or record_every < 1:
         raise ValueError(f"record_every = {record_every!r} must be an integer >= 1")
     lead = settings.lead(step)
-    controller = ArmController(nominal, ref, settings, lead=lead)
+    if controller is None:
+        controller = ArmController(nominal, ref, settings, lead=lead)
 
     # Like the plant FMU and a real arm: at rest and undeformed at the first desired joint angles (stage 1
     # leaves |q_f(t_start)| < 1e-6, WINDOW_END_TOLERANCE), so both paths start from the same state.
@@ -170,12 +177,15 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
     n = plant_model.n_links
     qs, qds = np.empty((kept.size, plant_model.n_dof)), np.empty((kept.size, plant_model.n_dof))
     q_rd, tip_desired, taus = np.empty((kept.size, n)), np.empty((kept.size, 2)), np.empty((kept.size, n))
+    estimates = np.full(kept.size, np.nan)
 
     def observe(k, t, plant, command):
         i = slot[k]
         if i >= 0:
             qs[i], qds[i], taus[i], q_rd[i], tip_desired[i] = (plant.state.q, plant.state.qd, command.tau,
                                                               command.q_ref, command.tip_ref)
+            if hasattr(command, "payload_estimate"):
+                estimates[i] = command.payload_estimate[0]
         error = float(np.abs(command.q_ref - plant.measurement.q).max())
         if not error <= max_joint_error:
             raise ClosedLoopError(f"closed loop diverged at t = {t:.6g} s (step {k}, h = {step:g} s): "
@@ -199,6 +209,7 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
         payload_kg=float(plant_params.payload_mass), variant=variant,
         info={"plant": plant_params.to_dict(), "nominal": nominal_params.to_dict(),
               "settings": asdict(settings), "coupling": coupling},
+        payload_estimate=None if np.isnan(estimates).all() else estimates,
     )
 
 
@@ -219,7 +230,7 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
                 times=None, rest: float = 0.5, grid_step: float = 1e-3, step: float = 1e-3,
                 settings: ControllerSettings | None = None,
                 integrator_settings: IntegratorSettings | None = None, record_every: int = 1,
-                extra_rest: float = 0.0, coupling: str = "gauss-seidel") -> SimulationResult:
+                extra_rest: float = 0.0, coupling: str = "gauss-seidel", family=None) -> SimulationResult:
     """Run one of the paper's scenarios on the FEM plant with a tip payload of ``payload_kg``.
 
     ``extra_rest`` (s) continues the run past the trajectory's end with the final reference held, to see
@@ -230,7 +241,8 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
     parameters without payload). "rigid" builds the rigid-inverse baseline for ``circle`` (default: from
     trajectory_si's metadata, else ``CircleTrajectory()``) on ``times`` (default: trajectory_si's grid, else
     [-rest, T + rest] at ``grid_step``). ``settings`` overrides the gains (the "feedforward" variant always
-    has feedback off).
+    has feedback off). "adaptive": ``family`` (a ``flexarm.payload.PayloadFamily`` containing trajectory_si's
+    payload) or, if None, stage 1 solved at ``ADAPTIVE_PAYLOADS`` beside trajectory_si.
     """
     if variant not in VARIANTS:
         raise ValueError(f"variant = {variant!r} must be one of {VARIANTS}")
@@ -254,6 +266,14 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
         nominal = (ArmParameters.from_dict(arm) if arm is not None else plant_params).replace(payload_mass=0.0)
         if variant == "feedforward":
             settings = settings.replace(feedback=False)
+    controller = None
+    if variant == "adaptive":
+        from .payload import PayloadController, PayloadFamily
+
+        family = family or PayloadFamily.solve(nominal, ADAPTIVE_PAYLOADS, _circle_from_metadata(trajectory),
+                                               base=trajectory)
+        controller = PayloadController(family, settings, lead=settings.lead(step), payload_mass=0.0,
+                                       estimation=True)
     return simulate_closed_loop(plant_params, nominal, trajectory, settings, step=step, payload=payload_kg,
                                 integrator_settings=integrator_settings, variant=variant, record_every=record_every,
-                                t_end=trajectory.t_end + extra_rest, coupling=coupling)
+                                t_end=trajectory.t_end + extra_rest, coupling=coupling, controller=controller)

@@ -376,5 +376,147 @@ def load_trajectory(path: str | os.PathLike, expected_arm: ArmParameters | None 
     return trajectory
 
 
+# ------------------------------------------------------------------------------------------ payload families
+
+FAMILY_FORMAT_VERSION = 1
+FAMILY_KIND = "flexarm payload family"
+
+
+def check_family(members, path=None) -> list[Trajectory]:
+    """The members of a payload family sorted by payload; :class:`TrajectoryFileError` unless each is a valid
+    trajectory, their payloads are distinct, and they share the time grid, the circle and every other arm
+    parameter (stage 1 of one arm and motion at several tip payloads)."""
+    members = sorted(members, key=lambda tr: tr.arm.payload_mass)
+    if not members:
+        raise TrajectoryFileError("a payload family needs at least one member", path)
+    for trajectory in members:
+        try:
+            trajectory.validate()
+        except TrajectoryFileError as exc:
+            raise TrajectoryFileError(f"member at {trajectory.metadata.get('arm', {}).get('payload_mass')!r} kg: "
+                                      f"{exc.problem}", path) from None
+    first = members[0]
+    base = {**first.arm.to_dict(), "payload_mass": None}
+    payloads = [tr.arm.payload_mass for tr in members]
+    if len(set(payloads)) != len(payloads):
+        raise TrajectoryFileError(f"payloads {payloads} kg are not distinct", path)
+    for trajectory in members[1:]:
+        label = f"member at {trajectory.arm.payload_mass!r} kg"
+        other = {**trajectory.arm.to_dict(), "payload_mass": None}
+        if other != base:
+            differences = [key for key in base if base[key] != other.get(key)]
+            raise TrajectoryFileError(f"{label} is for another arm than the member at {payloads[0]!r} kg "
+                                      f"(differs in {', '.join(differences)}); members differ in payload_mass only",
+                                      path)
+        if trajectory.times.shape != first.times.shape or not np.array_equal(trajectory.times, first.times):
+            raise TrajectoryFileError(f"{label} has another time grid than the member at {payloads[0]!r} kg", path)
+        for key in ("circle", "duration_s", "window_s"):
+            if trajectory.metadata[key] != first.metadata[key]:
+                raise TrajectoryFileError(f"{label} has {key} = {trajectory.metadata[key]!r}, the member at "
+                                          f"{payloads[0]!r} kg {first.metadata[key]!r}", path)
+    return members
+
+
+def save_family(members, path: str | os.PathLike) -> None:
+    """Write stage-1 trajectories of one arm and motion at several payloads into one file, atomically.
+
+    Family file (``FAMILY_FORMAT_VERSION`` = 1): a numpy ``.npz`` archive (no pickled objects) with P members
+    sorted by payload, N samples each:
+
+    ==========================  ==========  ================================================================
+    entry                       shape       content
+    ==========================  ==========  ================================================================
+    payloads_kg                 (P,)        the members' tip payloads, strictly increasing (kg)
+    times                       (N,)        the members' common uniform grid (s)
+    every other array field     (P, N, w)   member p's field of the trajectory file format, stacked
+    metadata                    (B,)        uint8 UTF-8 JSON: ``kind`` = FAMILY_KIND, ``format_version``,
+                                            ``members``: the P members' metadata (trajectory file format)
+    ==========================  ==========  ================================================================
+
+    Loading rebuilds every member and validates it as a trajectory file (:func:`load_family`), then checks
+    them as a family (:func:`check_family`)."""
+    path = Path(path)
+    try:
+        members = check_family(members)
+    except TrajectoryFileError as exc:
+        raise TrajectoryFileError(f"not written: {exc.problem}", path) from None
+    metadata = {"kind": FAMILY_KIND, "format_version": FAMILY_FORMAT_VERSION,
+                "members": [tr.metadata for tr in members]}
+    arrays = {name: np.stack([getattr(tr, name) for tr in members]) for name in ARRAY_FIELDS[1:]}
+    arrays["times"] = members[0].times
+    arrays["payloads_kg"] = np.array([tr.arm.payload_mass for tr in members], float)
+    arrays["metadata"] = np.frombuffer(_metadata_json(metadata).encode("utf-8"), dtype=np.uint8)
+    temp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+    try:
+        with open(temp, "xb") as f:
+            np.savez_compressed(f, **arrays)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(temp, path)
+    except BaseException:
+        temp.unlink(missing_ok=True)
+        raise
+
+
+def load_family(path: str | os.PathLike, expected_arm: ArmParameters | None = None) -> list[Trajectory]:
+    """Read and validate a payload-family file (:func:`save_family`); its members sorted by payload.
+
+    With ``expected_arm``, the members must be for exactly that arm but for the payload (its payload_mass is
+    ignored). Every problem raises one :class:`TrajectoryFileError` naming the file."""
+    if not os.path.isfile(path):
+        raise TrajectoryFileError("file not found" if not os.path.exists(path) else "not a regular file", path)
+    try:
+        archive = np.load(path, allow_pickle=False)
+        if not isinstance(archive, np.lib.npyio.NpzFile):
+            raise ValueError(f"it holds a single {type(archive).__name__}")
+        with archive:
+            entries = {name: archive[name] for name in archive.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
+        raise TrajectoryFileError(f"not a valid .npz archive (corrupted or another format): {exc}", path) from None
+    missing = _missing(entries, ARRAY_FIELDS + ("payloads_kg", "metadata"))
+    if missing:
+        raise TrajectoryFileError(f"missing field(s) of a payload family: {', '.join(missing)}", path)
+    try:
+        metadata = json.loads(entries.pop("metadata").tobytes().decode("utf-8"))
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise TrajectoryFileError(f"metadata is not a UTF-8 JSON string: {exc}", path) from None
+    if not isinstance(metadata, dict) or metadata.get("kind") != FAMILY_KIND:
+        raise TrajectoryFileError(f"not a payload family (metadata kind must be {FAMILY_KIND!r})", path)
+    version = metadata.get("format_version")
+    if type(version) is not int or version != FAMILY_FORMAT_VERSION:
+        raise TrajectoryFileError(f"family written with format version {version!r}, this flexarm reads version "
+                                  f"{FAMILY_FORMAT_VERSION}", path)
+    payloads, member_metadata = entries["payloads_kg"], metadata.get("members")
+    P = len(member_metadata) if isinstance(member_metadata, list) else -1
+    if payloads.ndim != 1 or payloads.shape[0] != P or P < 1:
+        raise TrajectoryFileError(f"payloads_kg has shape {payloads.shape}, metadata members "
+                                  f"{P if P >= 0 else 'is not a list'}: expected one payload per member", path)
+    if not np.all(np.diff(payloads) > 0):
+        raise TrajectoryFileError(f"payloads_kg = {payloads.tolist()} is not strictly increasing", path)
+    members = []
+    for p in range(P):
+        fields_ = {"times": entries["times"]}
+        for name in ARRAY_FIELDS[1:]:
+            if entries[name].ndim < 1 or entries[name].shape[0] != P:
+                raise TrajectoryFileError(f"field {name} has shape {entries[name].shape}, expected ({P}, N, ...)",
+                                          path)
+            fields_[name] = entries[name][p]
+        members.append(Trajectory(metadata=member_metadata[p], **fields_))
+    members = check_family(members, path)
+    for p, trajectory in enumerate(members):
+        if trajectory.arm.payload_mass != float(payloads[p]):
+            raise TrajectoryFileError(f"payloads_kg[{p}] = {float(payloads[p])!r} is not its member's payload_mass "
+                                      f"{trajectory.arm.payload_mass!r}", path)
+    if expected_arm is not None:
+        expected = {**expected_arm.to_dict(), "payload_mass": None}
+        actual = {**members[0].arm.to_dict(), "payload_mass": None}
+        if expected != actual:
+            differences = [f"built for {key} = {value!r}, the model has {key} = {expected.get(key)!r}"
+                           for key, value in actual.items() if expected.get(key) != value]
+            raise TrajectoryFileError(f"family computed for a different arm: {'; '.join(differences)}", path)
+    return members
+
+
 __all__ = ["FORMAT_VERSION", "GRID_TOLERANCE", "ARRAY_FIELDS", "Trajectory", "TrajectoryFileError",
-           "make_metadata", "save_trajectory", "load_trajectory"]
+           "make_metadata", "save_trajectory", "load_trajectory", "FAMILY_FORMAT_VERSION", "FAMILY_KIND",
+           "check_family", "save_family", "load_family"]

@@ -148,6 +148,12 @@ CONTROLLER = (
             "s", rule="finite"),
     _scalar("feedforward_lead", "Real", "parameter", "fixed", "feedforward read ahead of the sampling instant "
             "(default half the DefaultExperiment step, as flexarm.simulate)", "s", rule=">=0"),
+    _scalar("payload_estimate", "Real", "output", "continuous", "payload the feedforward is scheduled on "
+            "(payload_mass, or its online estimate; flexarm.payload)", "kg"),
+    _scalar("payload_mass", "Real", "parameter", "fixed", "tip payload the arm carries, as far as known: the "
+            "feedforward is scheduled on it (within the baked payload family's range)", "kg", rule=">=0"),
+    _scalar("payload_estimation", "Boolean", "parameter", "fixed", "estimate the payload online from q, dq and "
+            "the own torque, starting from payload_mass (flexarm.payload)"),
 )
 
 

@@ -6,7 +6,8 @@ Per FMU, one module per step:
 2. ``staging``: the resources laid out under names unique to the FMU's role and sources, with the build
    configuration as data (``resources/build.json``) and the sources verbatim;
 3. ``trajectories`` (controller): the stage-1 trajectory, computed once per arm and circle and cached, or a
-   given file, as ``resources/trajectory.npz``;
+   given file, as ``resources/trajectory.npz``, and the payload family's other members as
+   ``resources/payload_family.npz``;
 4. ``numba_cache``: the kernels compiled by running the staged slave (``flexarm_fmu.warmup``), shipped;
 5. pythonfmu's build, then ``model_description`` (units, dependencies, InitialUnknowns from the interface
    table), ``documentation``, ``shim`` (the libpython shim as ``binaries/linux64/<id>.so``, pythonfmu's
@@ -36,7 +37,7 @@ from .model_description import PLACEHOLDER_GUID, complete
 from .shim import compile_shim
 from .sources import LIBRARY, library_version, package_dirs
 from .staging import stage
-from .trajectories import stage1_trajectory
+from .trajectories import DEFAULT_PAYLOADS, payload_family, stage1_trajectory
 
 __all__ = ["build_fmus", "STEP_SIZE"]
 
@@ -45,7 +46,7 @@ STEP_SIZE = 1e-3  # s: the FMUs' DefaultExperiment step, the communication step 
 
 def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTrajectory | None = None, *,
                trajectory=None, plant_arm: ArmParameters | None = None, cache_dir=None, library_dir=None,
-               which=ROLES, shim: bool = True, settings=None) -> dict:
+               which=ROLES, shim: bool = True, settings=None, payloads=DEFAULT_PAYLOADS) -> dict:
     """Build FlexArmPlant.fmu and RobustController.fmu into ``out_dir``.
 
     The controller bakes in the stage-1 trajectory of ``nominal`` (default ``PAPER_ARM`` without payload)
@@ -53,16 +54,21 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     the nominal model). ``plant_arm``: the plant FMU's default parameters (default: the nominal arm); it
     starts at rest at the trajectory's first joint angles. ``cache_dir`` (default ``out_dir/cache``) keeps
     the trajectory and the compiled kernels between builds; ``library_dir``: the flexarm sources to vendor
-    (default: the installed package); ``settings``: the stage-1 ``InversionSettings`` (default ones).
+    (default: the installed package); ``settings``: the stage-1 ``InversionSettings`` (default ones);
+    ``payloads`` (kg): the payload family the controller schedules its feedforward on (``flexarm.payload``),
+    stage 1 solved for each (none beyond the trajectory's own with a given trajectory file).
 
     Returns {"plant": {...}, "controller": {...}, "trajectory": path, "seconds": s}, each FMU's entry with
     path, guid, package (the vendored library's name), seconds and warm_seconds (numba)."""
     start = time.perf_counter()
     out_dir = Path(out_dir)
     cache_dir = Path(cache_dir) if cache_dir else out_dir / "cache"
+    family = None
     if trajectory is None:
         nominal = nominal or PAPER_ARM.replace(payload_mass=0.0)
         trajectory = stage1_trajectory(nominal, circle or CircleTrajectory(), cache_dir, settings)
+        if set(map(float, payloads)) - {float(nominal.payload_mass)}:
+            family = payload_family(nominal, circle or CircleTrajectory(), cache_dir, payloads, settings)
     elif nominal is not None or circle is not None:
         raise ValueError("give either a trajectory file or the arm and circle to compute one, not both")
     trajectory = Path(trajectory)
@@ -77,16 +83,17 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     config = {"start_time": loaded.t_start, "stop_time": loaded.t_end, "step_size": STEP_SIZE,
               "q0": [float(v) for v in loaded.q_rd[0]], "duration_s": loaded.metadata["duration_s"],
               "flexarm_version": library_version(dirs[LIBRARY]), "arm": plant_arm.to_dict()}
-    extra = {"plant": {}, "controller": {"nominal_arm": nominal.to_dict(), "trajectory": "trajectory.npz"}}
-    result = {"trajectory": trajectory}
+    extra = {"plant": {}, "controller": {"nominal_arm": nominal.to_dict(), "trajectory": "trajectory.npz",
+                                         "payload_family": "payload_family.npz" if family else None}}
+    result = {"trajectory": trajectory, "payload_family": family}
     for role in which:
         result[role] = _build_one(role, out_dir, {**config, **extra[role]}, dirs, cache_dir,
-                                  trajectory if role == "controller" else None, shim)
+                                  (trajectory, family) if role == "controller" else None, shim)
     result["seconds"] = time.perf_counter() - start
     return result
 
 
-def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Path, trajectory: Path | None,
+def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Path, trajectories: tuple | None,
                shim: bool) -> dict:
     start = time.perf_counter()
     n_links = len(config["arm"]["lengths"])
@@ -95,8 +102,11 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         staging.mkdir()
         staged = stage(role, staging, dirs, config)
         files = list(staged["files"])
-        if trajectory is not None:
+        if trajectories is not None:
+            trajectory, family = trajectories
             files.append(Path(shutil.copyfile(trajectory, staging / config["trajectory"])))
+            if family is not None:
+                files.append(Path(shutil.copyfile(family, staging / config["payload_family"])))
         files += _host_requirements(staging)
         warm_seconds = numba_cache.warm(staging, staged, cache_dir)
         with _importing_from(staging, staged):

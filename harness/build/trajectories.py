@@ -1,8 +1,9 @@
-"""The stage-1 trajectory a controller FMU bakes in: computed once per arm and circle and cached, or a file.
+"""The stage-1 trajectories a controller FMU bakes in: computed once per arm and circle and cached, or a file.
 
 The cache file is ``<cache>/trajectory-<key>.npz``, key = SHA-256 of the nominal arm's, the circle's and the
 stage-1 settings' parameters, rewritten as a reproducible zip (``np.savez`` stamps the current time) so that the FMU built
-from it is byte-identical on every build.
+from it is byte-identical on every build. The payload family (``payload_family``) caches each member so, and the
+family file under the key of its members' keys.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from pathlib import Path
 from flexarm.inversion import InversionSettings, build_trajectory
 from flexarm.params import ArmParameters
 from flexarm.reference import CircleTrajectory
-from flexarm.trajectory import save_trajectory
+from flexarm.trajectory import load_trajectory, save_family, save_trajectory
 
 from .archive import read_zip, write_zip
 
@@ -33,6 +34,30 @@ def stage1_trajectory(nominal: ArmParameters, circle: CircleTrajectory, cache_di
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.npz")
         save_trajectory(build_trajectory(nominal, circle, settings=settings), tmp)
+        write_zip(tmp, read_zip(tmp))
+        os.replace(tmp, path)
+    return path
+
+
+DEFAULT_PAYLOADS = (0.0, 2.5, 5.0)
+"""kg: the default payload family. Linear interpolation on this grid moves the closed-loop tip by <= 1.7 um
+against the exact stage-1 solution between grid points (measured at 1, 1.25, 3.5 and 3.75 kg,
+tests/test_payload.py), 60 times within the 0.1 mm budget; each member adds ~5 MB to the controller FMU."""
+
+
+def payload_family(nominal: ArmParameters, circle: CircleTrajectory, cache_dir: Path, payloads=DEFAULT_PAYLOADS,
+                   settings: InversionSettings | None = None) -> Path:
+    """The family file (``flexarm.trajectory.save_family``) of the stage-1 solutions of ``nominal`` carrying
+    each of ``payloads`` (kg) except its own payload, whose trajectory is the controller's ``trajectory.npz``."""
+    members = sorted({float(m) for m in payloads} - {float(nominal.payload_mass)})
+    if any(not m >= 0.0 for m in members):
+        raise ValueError(f"payloads {list(payloads)} kg must be finite numbers >= 0")
+    paths = [stage1_trajectory(nominal.replace(payload_mass=m), circle, cache_dir, settings) for m in members]
+    key = hashlib.sha256(json.dumps([p.name for p in paths]).encode()).hexdigest()[:16]
+    path = Path(cache_dir) / f"family-{key}.npz"
+    if not path.is_file():
+        tmp = path.with_name(f"{path.stem}.{os.getpid()}.npz")
+        save_family([load_trajectory(p) for p in paths], tmp)
         write_zip(tmp, read_zip(tmp))
         os.replace(tmp, path)
     return path
