@@ -25,7 +25,9 @@ import traceback
 
 import numpy as np
 
-RUN_KEYS = ("stop_time", "step", "coupling")
+RUN_KEYS = ("stop_time", "step", "coupling", "variant")
+# the controller parameters of each variant the FMUs run (flexarm.simulate.VARIANTS)
+VARIANT_PARAMETERS = {"robust": {}, "adaptive": {"controller.payload_estimation": True}}
 
 
 def run_case(plant_fmu: str, controller_fmu: str, case: dict) -> dict:
@@ -128,6 +130,38 @@ def monte_carlo_cases(n: int, seed: int = 0, spread: float = 0.05, payload_range
             for _ in range(n)]
 
 
+def variant_cases(cases: list[dict], variants=("robust", "adaptive")) -> list[dict]:
+    """Every case once per controller variant (``VARIANT_PARAMETERS``), labelled by ``variant``."""
+    unknown = [v for v in variants if v not in VARIANT_PARAMETERS]
+    if unknown:
+        raise ValueError(f"variants {unknown} have no FMU parameters (one of {', '.join(VARIANT_PARAMETERS)})")
+    return [{**case, "variant": v, **VARIANT_PARAMETERS[v]} for case in cases for v in variants]
+
+
+def variant_summary(rows: list[dict]) -> dict:
+    """Per variant: the distribution of the tip error max over its successful runs (median, 95th percentile,
+    max, in m) and how many runs there were and failed."""
+    out = {}
+    for variant in dict.fromkeys(r.get("variant", "robust") for r in rows):
+        mine = [r for r in rows if r.get("variant", "robust") == variant]
+        errors = np.array([r["tip_error_max_m"] for r in mine if r.get("status") == "ok"], float)
+        out[variant] = {"runs": len(mine), "failed": len(mine) - errors.size,
+                        **({"median_m": float(np.median(errors)), "p95_m": float(np.percentile(errors, 95)),
+                            "max_m": float(errors.max())} if errors.size else {})}
+    return out
+
+
+def summary_table(summary: dict) -> str:
+    """``variant_summary`` as a markdown table (mm)."""
+    lines = ["| variant | runs (failed) | tip error max: median (mm) | 95th percentile (mm) | max (mm) |",
+             "|---|---|---|---|---|"]
+    for variant, s in summary.items():
+        figures = (" | ".join(f"{s[k] * 1e3:.3g}" for k in ("median_m", "p95_m", "max_m")) if "max_m" in s
+                   else "- | - | -")
+        lines.append(f"| {variant} | {s['runs']} ({s['failed']}) | {figures} |")
+    return "\n".join(lines)
+
+
 def _flat(rows):
     """Rows with list metrics split into <name>_1, _2, ... columns; the column order of first appearance."""
     flat, columns = [], []
@@ -178,10 +212,17 @@ def plot_summary(rows: list[dict], path) -> str:
     ok = [r for r in rows if r.get("status") == "ok"]
     bad = [r for r in rows if r.get("status") != "ok"]
     fig, ax = plt.subplots(figsize=(6, 4))
-    m = np.array([r.get("payload_mass", r.get("payload_kg", math.nan)) for r in ok], dtype=float)
-    order = np.argsort(m)
-    for key, style, label in (("tip_error_max_m", "o-", "max"), ("tip_error_rms_m", "s--", "RMS")):
-        ax.plot(m[order], 1e3 * np.array([r[key] for r in ok])[order], style, label=f"tip error {label}")
+    variants = list(dict.fromkeys(r.get("variant") for r in ok))
+    for variant in variants:  # one series per controller variant (payload sweeps without one: a single series)
+        mine = [r for r in ok if r.get("variant") == variant]
+        m = np.array([r.get("payload_mass", r.get("payload_kg", math.nan)) for r in mine], dtype=float)
+        order = np.argsort(m)
+        tag = f"{variant}: " if variant else ""
+        for key, style, label in (("tip_error_max_m", "o-", "max"), ("tip_error_rms_m", "s--", "RMS")):
+            ax.plot(m[order], 1e3 * np.array([r[key] for r in mine])[order], style, ms=3,
+                    label=f"{tag}tip error {label}")
+    if len(variants) > 1:
+        ax.set_yscale("log")
     if bad:
         ax.plot([r.get("payload_mass", math.nan) for r in bad], [0] * len(bad), "rx", label=f"{len(bad)} failed")
     ax.set_xlabel("payload mass [kg]")

@@ -213,11 +213,16 @@ def cmd_simulate(args) -> int:
     trajectory = build_trajectory(params, circle, settings=settings)
     result = run_variant(args.variant, args.payload, trajectory, plant_params=params, extra_rest=args.rest)
     metrics = _variant_metrics(result)
+    if result.payload_estimate is not None:
+        metrics.update(_estimate_metrics(result.times, result.payload_estimate))
     if args.plot:
-        from flexarm.plots import plot_closed_loop
+        from flexarm.plots import plot_closed_loop, plot_payload_estimate
 
         tag = f"{args.variant}_{args.payload:g}kg"
         metrics["plots"] = [str(p) for p in plot_closed_loop(result, args.plot, tag)]
+        if result.payload_estimate is not None:
+            metrics["plots"].append(str(plot_payload_estimate(result.times, result.payload_estimate, args.payload,
+                                                              Path(args.plot) / f"payload_estimate_{tag}.png")))
     if args.json:
         print(json.dumps(metrics))
         return 0
@@ -226,10 +231,24 @@ def cmd_simulate(args) -> int:
     print(f"  exact tip error: max {metrics['tip_error_max_m'] * 1e3:.4g} mm, rms {metrics['tip_error_rms_m'] * 1e3:.4g} mm")
     print("  joint error max (rad): " + ", ".join(f"{e:.3g}" for e in metrics["joint_error_max_rad"]))
     print("  joint error rms (rad): " + ", ".join(f"{e:.3g}" for e in metrics["joint_error_rms_rad"]))
+    if "payload_estimate_3s_kg" in metrics:
+        print(f"  payload estimate: {metrics['payload_estimate_3s_kg']:.4g} kg at t = 3 s, "
+              f"{metrics['payload_estimate_final_kg']:.4g} kg at the end")
     print(f"  wall {metrics['wall_s']:.2f} s, {metrics['rtf']:.1f}x real time")
     for path in metrics.get("plots", []):
         print(f"  plot: {path}")
     return 0
+
+
+def _estimate_metrics(times, estimate) -> dict:
+    """The payload estimate at t = 3 s of the motion and at the end (kg)."""
+    times, estimate = np.asarray(times), np.asarray(estimate)
+    return {"payload_estimate_3s_kg": float(estimate[min(np.searchsorted(times, 3.0), len(times) - 1)]),
+            "payload_estimate_final_kg": float(estimate[-1])}
+
+
+# The controller FMU's parameters of each variant it runs; "rigid" has its own trajectory (in process only).
+FMU_VARIANTS = {"robust": {}, "feedforward": {"feedback": False}, "adaptive": {"payload_estimation": True}}
 
 
 def _start_values(args) -> dict:
@@ -263,7 +282,11 @@ def _simulate_fmu(args) -> int:
 
     from .closed_loop import fmu_loop, loop_report, loop_trace
 
+    if args.variant not in FMU_VARIANTS:
+        raise ValueError(f"--variant {args.variant} runs in process only (--engine inprocess); the controller FMU "
+                         f"runs {', '.join(FMU_VARIANTS)}")
     starts = _start_values(args)
+    starts["controller"] = {**FMU_VARIANTS[args.variant], **starts["controller"]}
     payload = float(starts["plant"].get("payload_mass", args.payload))
     step = float(starts.pop("step", args.step))
     coupling = starts.pop("coupling", args.coupling)
@@ -276,7 +299,10 @@ def _simulate_fmu(args) -> int:
                        controller_start=starts["controller"],
                        progress=lambda t: bar.update(1000 * step))  # called every 1000 steps
     metrics = loop_report(run, payload)
-    metrics.update(coupling=coupling, step_s=step, start_values=starts)
+    metrics.update(coupling=coupling, step_s=step, start_values=starts, variant=args.variant)
+    estimate = run.result["controller.payload_estimate"] if run.result.size else None
+    if starts["controller"].get("payload_estimation") and estimate is not None:
+        metrics.update(_estimate_metrics(run.result["time"], estimate))
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -289,12 +315,20 @@ def _simulate_fmu(args) -> int:
 
         metrics["plots"] = [str(p) for p in plot_closed_loop(loop_trace(run), args.plot,
                                                               f"fmu_{coupling}_{payload:g}kg")]
+        if "payload_estimate_3s_kg" in metrics:
+            from flexarm.plots import plot_payload_estimate
+
+            metrics["plots"].append(str(plot_payload_estimate(
+                run.result["time"], estimate, payload, Path(args.plot) / f"payload_estimate_fmu_{payload:g}kg.png")))
     if not run.completed:
         print(f"flexarm simulate: error: {run.message}", file=sys.stderr)
     if args.json:
         print(json.dumps(metrics))
     else:
-        print(f"FMU co-simulation ({coupling}, h = {step:g} s), payload {payload:g} kg: "
+        if "payload_estimate_3s_kg" in metrics:
+            print(f"payload estimate: {metrics['payload_estimate_3s_kg']:.4g} kg at t = 3 s, "
+                  f"{metrics['payload_estimate_final_kg']:.4g} kg at the end")
+        print(f"FMU co-simulation ({args.variant}, {coupling}, h = {step:g} s), payload {payload:g} kg: "
               f"tip error max {metrics['tip_error_max_m'] * 1e3:.4g} mm, rms {metrics['tip_error_rms_m'] * 1e3:.4g} "
               f"mm; joint error max " + ", ".join(f"{e:.3g}" for e in metrics["joint_error_max_rad"])
               + f" rad; {metrics['rtf']:.1f}x real time")
@@ -309,6 +343,8 @@ def cmd_build(args) -> int:
     from .ssp import write_ssp
 
     if args.trajectory:
+        if args.payloads is not None:
+            raise ValueError("--payloads chooses the stage-1 family; --trajectory FILE bakes that file alone")
         if args.duration is not None:
             raise ValueError("--duration chooses the stage-1 trajectory; --trajectory FILE gives it already")
         nominal = load_trajectory(args.trajectory).arm
@@ -320,7 +356,7 @@ def cmd_build(args) -> int:
         if nominal.n_elements < 1:
             raise ValueError(f"--elements {nominal.n_elements} must be >= 1")
         built = build_fmus(args.out, nominal, circle, plant_arm=nominal.replace(payload_mass=args.payload),
-                           cache_dir=args.cache, settings=settings)
+                           cache_dir=args.cache, settings=settings, payloads=_payload_list(args.payloads))
     for role in interface.ROLES:
         r = built[role]
         print(f"{r['path']}  guid {r['guid']}  vendored {r['package']}  ({r['seconds']:.1f} s)")
@@ -328,6 +364,28 @@ def cmd_build(args) -> int:
     print(f"{ssp}  (both FMUs, their connections and parameter values)")
     print(f"trajectory {built['trajectory']}; total {built['seconds']:.1f} s")
     return 0
+
+
+def _payload_list(text: str | None) -> tuple[float, ...]:
+    """--payloads: "0,1,2,3,4,5" or a range "START:STOP:COUNT" (COUNT evenly spaced values, both ends
+    included); None: the default family."""
+    from .build.trajectories import DEFAULT_PAYLOADS
+
+    if text is None:
+        return DEFAULT_PAYLOADS
+    try:
+        if ":" in text:
+            start, stop, count = text.split(":")
+            if int(count) < 1:
+                raise ValueError
+            values = tuple(float(v) for v in np.linspace(float(start), float(stop), int(count)))
+        else:
+            values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--payloads {text}: expected kg values like 0,2.5,5 or a range START:STOP:COUNT") from None
+    if not all(np.isfinite(values)) or min(values) < 0:
+        raise ValueError(f"--payloads {text}: payloads must be finite and >= 0 kg")
+    return values
 
 
 def cmd_interface(args) -> int:
@@ -353,20 +411,26 @@ def cmd_ssp(args) -> int:
 def cmd_batch(args) -> int:
     from .batch import monte_carlo_cases, payload_sweep, plot_summary, run_batch, write_table
 
+    from .batch import summary_table, variant_cases, variant_summary
+
     cases = payload_sweep(args.payload) if args.payload else []
     if args.samples:
         cases += monte_carlo_cases(args.samples, args.seed)
     if not cases:
         raise ValueError("nothing to run: give --payload KG ... and/or --samples N")
+    variants = args.variants or (["robust", "adaptive"] if args.samples else ["robust"])
+    cases = variant_cases(cases, variants)
     plant, controller = _fmus()
     rows = run_batch(plant, controller, cases, workers=args.workers, scheduler=args.scheduler,
                      progress=sys.stdout.isatty())
     table = write_table(rows, args.out)
     plot = plot_summary(rows, str(args.out).rsplit(".", 1)[0] + ".png")
     failed = sum(r.get("status") != "ok" for r in rows)
+    summary = variant_summary(rows)
     if args.json:
-        print(json.dumps({"table": table, "plot": plot, "runs": len(rows), "failed": failed}))
+        print(json.dumps({"table": table, "plot": plot, "runs": len(rows), "failed": failed, "variants": summary}))
     else:
+        print(summary_table(summary))
         print(f"{len(rows)} runs ({failed} failed): table {table}, plot {plot}")
     return 0
 
@@ -386,8 +450,9 @@ def cmd_demo(args) -> int:
     from fmpy.util import write_csv
 
     from flexarm.inversion import build_trajectory
-    from flexarm.plots import plot_closed_loop, plot_trajectory
-    from flexarm.simulate import VARIANTS, run_variant
+    from flexarm.payload import PayloadFamily
+    from flexarm.plots import plot_closed_loop, plot_payload_estimate, plot_trajectory
+    from flexarm.simulate import ADAPTIVE_PAYLOADS, VARIANTS, run_variant
     from flexarm.trajectory import save_trajectory
 
     from .closed_loop import fmu_loop, loop_report, loop_trace
@@ -400,24 +465,36 @@ def cmd_demo(args) -> int:
     trajectory = build_trajectory(params, CircleTrajectory())
     save_trajectory(trajectory, out / "trajectory.npz")
     plot_trajectory(trajectory, out / "plots")
+    family = PayloadFamily.solve(params, ADAPTIVE_PAYLOADS, base=trajectory)
     rows = []
     for payload in (0.0, 5.0):
         for variant in VARIANTS:
-            result = run_variant(variant, payload, trajectory, plant_params=params, extra_rest=args.rest)
+            result = run_variant(variant, payload, trajectory, plant_params=params, extra_rest=args.rest,
+                                 family=family)
             plot_closed_loop(result, out / "plots", f"{variant}_{payload:g}kg")
             rows.append(_variant_metrics(result))
+            if result.payload_estimate is not None:
+                rows[-1].update(_estimate_metrics(result.times, result.payload_estimate))
     plant, controller = _fmus(str(out))
-    for payload in (0.0, 5.0):
-        run = fmu_loop(plant, controller, payload)
-        write_csv(str(out / f"fmu_result_{payload:g}kg.csv"), run.result)
-        plot_closed_loop(loop_trace(run), out / "plots", f"fmu_{payload:g}kg")
-        rows.append({**loop_report(run, payload), "variant": "robust, FMUs (fmpy master)"})
+    for variant in ("robust", "adaptive"):
+        for payload in (0.0, 5.0):
+            run = fmu_loop(plant, controller, payload, controller_start=FMU_VARIANTS[variant])
+            tag = f"{payload:g}kg" if variant == "robust" else f"{variant}_{payload:g}kg"
+            write_csv(str(out / f"fmu_result_{tag}.csv"), run.result)
+            plot_closed_loop(loop_trace(run), out / "plots", f"fmu_{tag}")
+            rows.append({**loop_report(run, payload), "variant": f"{variant}, FMUs (fmpy master)"})
+            if variant == "adaptive":
+                estimate = run.result["controller.payload_estimate"]
+                rows[-1].update(_estimate_metrics(run.result["time"], estimate))
+                plot_payload_estimate(run.result["time"], estimate, payload,
+                                      out / "plots" / f"payload_estimate_fmu_{payload:g}kg.png")
     ssp = write_ssp(plant, controller, out / "FlexArmLoop.ssp")
     (out / "results.json").write_text(json.dumps(rows, indent=1))
     table = results_table(rows) + (
         f"\n\nIn-process rows: the trajectory window [{trajectory.t_start:g}, {trajectory.t_end:g}] s plus "
         f"{args.rest:g} s of held final reference; FMU rows: the FMUs' DefaultExperiment window (the trajectory "
-        f"window), Gauss-Seidel, h = 1 ms. Payload unknown to the controller.")
+        f"window), Gauss-Seidel, h = 1 ms. Payload unknown to the controller (adaptive: estimated online from "
+        f"0 kg).")
     (out / "results.md").write_text(table + "\n")
     print(table)
     print(f"FMUs, {Path(ssp).name}, trajectory, results (results.md, results.json) and plots written to {out}/")
@@ -568,7 +645,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--coupling", choices=["gauss-seidel", "jacobi"], default="gauss-seidel")
     sim.add_argument("--out", metavar="DIR", help="engine fmu: results CSV (fmpy format) and metrics JSON")
     sim.add_argument("--payload", type=float, default=0.0, help="tip payload unknown to the controller (kg)")
-    sim.add_argument("--variant", choices=["rigid", "feedforward", "robust"], default="robust")
+    sim.add_argument("--variant", choices=["rigid", "feedforward", "robust", "adaptive"], default="robust",
+                     help="adaptive: the feedforward scheduled on an online payload estimate (engine fmu: "
+                          "controller.payload_estimation=true); rigid: engine inprocess only")
     add_arm_options(sim, set_flag="--arm")
     sim.add_argument("--rest", type=float, default=8.0, help="s of held final reference after the trajectory")
     sim.add_argument("--plot", metavar="DIR", help="write the error plots and the tip path as PNG into DIR")
@@ -587,6 +666,9 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--trajectory", metavar="FILE", help="bake this trajectory file into the controller "
                        "instead of computing stage 1 (its arm is the controller's model; the plant gets that arm "
                        "with --elements, default the file's mesh or 2 for a rigid one)")
+    build.add_argument("--payloads", default=None, metavar="KG,KG,...|START:STOP:COUNT",
+                       help="the controller's payload family: stage 1 at each payload (kg), the feedforward "
+                            "interpolated between them (default 0,2.5,5)")
     build.add_argument("--cache", metavar="DIR", default=None, help="build cache (trajectories, compiled kernels; "
                        "default OUT/cache)")
     build.set_defaults(func=cmd_build)
@@ -604,6 +686,9 @@ def build_parser() -> argparse.ArgumentParser:
     batch.add_argument("--payload", type=float, nargs="*", default=[], help="payload masses (kg)")
     batch.add_argument("--samples", type=int, default=0, help="Monte Carlo runs (+-5 %% E and rho, payload 0-5 kg)")
     batch.add_argument("--seed", type=int, default=0)
+    batch.add_argument("--variants", nargs="+", choices=["robust", "adaptive"], default=None,
+                       help="controller variants, every case run with each (default: robust and adaptive with "
+                            "--samples, else robust)")
     batch.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
     batch.add_argument("--scheduler", default=None, help="address of an existing dask.distributed scheduler")
     batch.add_argument("--out", default=f"{DIST}/batch.csv", help="results table (.csv or .parquet)")

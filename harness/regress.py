@@ -1,6 +1,7 @@
 """Regression of the closed loop through the FMUs against committed reference results.
 
-Scenarios: payload 0 and 5 kg x Gauss-Seidel and Jacobi coupling (``SCENARIOS``), each a
+Scenarios: payload 0 and 5 kg x Gauss-Seidel and Jacobi coupling, and the adaptive variant at 0 and 5 kg
+(Gauss-Seidel) (``SCENARIOS``), each a
 ``harness.closed_loop.fmu_loop`` over the first ``STOP_TIME`` = 3 s of the window (kept short for CI), 1 ms
 step. References are ``REFERENCE_DIR/<scenario>.csv`` (``harness/reference/``, installed with the package) in
 ``fmpy.util.write_csv``/``read_csv`` format.
@@ -37,6 +38,9 @@ STOP_TIME = 3.0  # s: the first 3 s of the paper's window
 STEP = 1e-3
 SCENARIOS = [{"name": f"payload{m:g}_{c}", "payload_kg": float(m), "coupling": c}
              for m in (0.0, 5.0) for c in ("gauss-seidel", "jacobi")]
+# the adaptive variant (flexarm.payload: the payload estimated online, unknown to the controller)
+SCENARIOS += [{"name": f"adaptive_payload{m:g}_gauss-seidel", "payload_kg": float(m), "coupling": "gauss-seidel",
+               "controller": {"payload_estimation": True}} for m in (0.0, 5.0)]
 # absolute tolerances by signal (first match of the variable name's prefix wins); None = relative REL_TOL
 TOLERANCES = (("tip_", 1e-4), ("w_tip", 1e-5), ("q_ref", 1e-5), ("q[", 1e-5), ("dq[", 1e-4), ("tau[", None))
 REL_TOL = 1e-3  # of the reference's range, for signals without an absolute tolerance
@@ -164,7 +168,7 @@ def _run_scenarios(plant_fmu, controller_fmu, scenarios, stop_time, step):
     for s in scenarios:
         try:
             runs.append(fmu_loop(str(plant_fmu), str(controller_fmu), payload_kg=s["payload_kg"], step=step,
-                                   coupling=s["coupling"], stop_time=stop_time))
+                                   coupling=s["coupling"], stop_time=stop_time, controller_start=s.get("controller")))
         except ValueError as exc:  # an FMU refused its setup: a run that never started
             runs.append(LoopResult(np.zeros(0, [("time", float)]), False, stop_time, str(exc), 0.0, []))
     return runs

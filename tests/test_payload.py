@@ -120,3 +120,47 @@ def test_payload_mass_outside_the_family_is_an_error(loop_fmus):
         fmu_loop(plant, ctrl, 0.0, stop_time=-0.49, controller_start={"payload_mass": 7.0})
     assert any("payload_mass = 7.0 kg must lie in the payload family's range [0, 5] kg" in m[3]
                for m in H.LOG[mark:]), H.LOG[mark:]
+
+
+def test_adaptive_in_process_is_the_fmu_loop(loop_fmus, family):
+    """Both engines run the same estimator: over the first 3 s at 5 kg they agree to round-off (measured
+    0 m on the tip; the bound is far below the 1e-4 m the estimate's effect shows there)."""
+    from flexarm.simulate import run_variant
+
+    plant, ctrl, _ = loop_fmus
+    run = fmu_loop(plant, ctrl, 5.0, stop_time=2.5, controller_start={"payload_estimation": True})
+    result = run_variant("adaptive", 5.0, family.members[0], family=family, extra_rest=2.5 - 12.5)
+    assert result.payload_estimate[-1] > 2.0  # it moved
+    assert np.allclose(result.payload_estimate, run.result["controller.payload_estimate"], rtol=0, atol=1e-9)
+    tip = np.stack([run.result["plant.tip_x"], run.result["plant.tip_y"]], axis=1)
+    assert np.abs(result.tip - tip).max() <= 1e-9
+
+
+def test_batch_variants_side_by_side():
+    from harness.batch import summary_table, variant_cases, variant_summary
+
+    cases = variant_cases([{"payload_mass": 1.0}, {"payload_mass": 4.0}])
+    assert [c["variant"] for c in cases] == ["robust", "adaptive"] * 2
+    assert cases[1]["controller.payload_estimation"] is True and "controller.payload_estimation" not in cases[0]
+    rows = [dict(c, status="ok", tip_error_max_m=e) for c, e in zip(cases, (0.02, 0.004, 0.05, 0.003))]
+    rows.append(dict(cases[0], status="error"))
+    summary = variant_summary(rows)
+    assert summary["robust"] == {"runs": 3, "failed": 1, "median_m": 0.035, "p95_m": pytest.approx(0.0485),
+                                 "max_m": 0.05}
+    assert summary["adaptive"]["max_m"] == 0.004
+    assert "| adaptive | 2 (0) | 3.5 | 3.95 | 4 |" in summary_table(summary)
+    with pytest.raises(ValueError, match="rigid"):
+        variant_cases(cases, ["rigid"])
+
+
+def test_cli_payload_options(capsys):
+    from harness.cli import _payload_list, main
+
+    assert _payload_list("0,1,2.5") == (0.0, 1.0, 2.5)
+    assert _payload_list("0:5:6") == (0.0, 1.0, 2.0, 3.0, 4.0, 5.0)
+    assert _payload_list(None) == DEFAULT_PAYLOADS
+    for bad in ("0,x", "0:5:0", "-1,2"):
+        with pytest.raises(ValueError, match="--payloads"):
+            _payload_list(bad)
+    assert main(["simulate", "--variant", "rigid", "--engine", "fmu"]) == 2
+    assert "runs in process only" in capsys.readouterr().err
