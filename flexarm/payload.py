@@ -68,6 +68,7 @@ from .trajectory import Trajectory, check_family
 __all__ = ["PayloadFamily", "EstimatorSettings", "PayloadControllerOutputs", "PayloadController",
            "interpolation_error"]
 
+
 class PayloadFamily:
     """Stage-1 trajectories of one arm and motion at several payloads, interpolated linearly in the payload."""
 
