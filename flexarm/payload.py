@@ -120,22 +120,23 @@ class PayloadFamily:
         return Trajectory(times=a.times, tip_desired=a.tip_desired, metadata=metadata, **fields)
 
 
-@numba.njit(cache=True)
 def payload_bracket(payloads, m):
-    """(j, u) of PayloadFamily.bracket, compiled for the loop."""
-    last = payloads.shape[0] - 1
+    """(j, u) of PayloadFamily.bracket. Plain Python: with it compiled and cached (numba), the controller FMU
+    crashed a C host at exit (heap corruption in Py_FinalizeEx, tests/test_fmu_host.py) even when the robust
+    path called nothing else of this module."""
+    last = len(payloads) - 1
     if last == 0 or m <= payloads[0]:
         return 0, 0.0
     if m >= payloads[last]:
         return last, 0.0
     j = int(np.searchsorted(payloads, m, side="right")) - 1
-    return j, (m - payloads[j]) / (payloads[j + 1] - payloads[j])
+    return j, float((m - payloads[j]) / (payloads[j + 1] - payloads[j]))
 
 
 @numba.njit(cache=True)
-def family_row(packed, payloads, t_start, step, t, m, out):
-    """out = the family's packed row at time t and payload m (``grid_row`` of the bracketing members, blended)."""
-    j, u = payload_bracket(payloads, m)
+def family_row(packed, j, u, t_start, step, t, out):
+    """out = the family's packed row at time t and payload (1 - u) m_j + u m_{j+1} (``grid_row`` of the two
+    members, blended)."""
     grid_row(packed[j], t_start, step, t, out)
     if u != 0.0:
         upper = np.empty(out.shape[0])
@@ -207,8 +208,8 @@ class PayloadController:
         if not self.estimation:
             return self._known.references(t)
         row = np.empty(self.family.packed.shape[2])
-        family_row(self.family.packed, self.family.payloads, self.family.t_start, self.family.step, float(t),
-                   self.estimate, row)
+        family_row(self.family.packed, *self.family.bracket(self.estimate), self.family.t_start,
+                   self.family.step, float(t), row)
         return row[:self.family.n_joints], row[-2:]
 
     def outputs(self, t: float, q, dq) -> PayloadControllerOutputs:
@@ -247,13 +248,14 @@ class PayloadController:
 
     def _law(self, t, q, dq):
         f, m = self.family, self.estimate
+        j, u = f.bracket(m)
         width = f.packed.shape[2]
         now = np.empty(width)
-        family_row(f.packed, f.payloads, f.t_start, f.step, t, m, now)
+        family_row(f.packed, j, u, f.t_start, f.step, t, now)
         ahead = now
         if self.lead != 0.0:
             ahead = np.empty(width)
-            family_row(f.packed, f.payloads, f.t_start, f.step, t + self.lead, m, ahead)
+            family_row(f.packed, j, u, f.t_start, f.step, t + self.lead, ahead)
         kernel = tuple(base + m * slope if slope is not None else base
                        for base, slope in zip(self._kernel_base, self._kernel_slope))
         st = self.settings

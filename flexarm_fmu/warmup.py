@@ -19,16 +19,13 @@ from . import interface
 from .runtime import read_build_config
 
 
-def warm(resources: str, entry_module: str, estimating: bool = False) -> float:
-    """Run the slave of the FMU staged in ``resources`` for a few steps (a controller with a payload family
-    once more with ``payload_estimation`` on); returns the seconds it took."""
+def warm(resources: str, entry_module: str) -> float:
+    """Run the slave of the FMU staged in ``resources`` for a few steps; returns the seconds it took."""
     start = time.perf_counter()
     sys.path.insert(0, resources)
     config = read_build_config(resources)
     slave = importlib.import_module(entry_module).Slave(instance_name="warmup", resources=resources)
     vrs = {variable.name: vr for vr, variable in slave.vars.items()}
-    if estimating:
-        slave.set_boolean([vrs["payload_estimation"]], [True])
     inputs = [v for v in interface.variables(config["role"], slave.n_links)
               if v.signal.causality == "input"]
     outputs = [vrs[v.name] for v in interface.variables(config["role"], slave.n_links)
@@ -44,8 +41,6 @@ def warm(resources: str, entry_module: str, estimating: bool = False) -> float:
             raise RuntimeError(f"warm-up step {k} of {config['slave_class']} failed: {slave.log_queue}")
     if not all(abs(v) < float("inf") for v in values):
         raise RuntimeError(f"warm-up of {config['slave_class']} gave non-finite outputs {values}")
-    if config.get("payload_family") and not estimating:  # the estimator's kernels too
-        warm(resources, entry_module, estimating=True)
     return time.perf_counter() - start
 
 
