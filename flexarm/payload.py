@@ -85,10 +85,11 @@ class PayloadFamily:
     def solve(cls, arm: ArmParameters, payloads, circle=None, settings=None, base: Trajectory | None = None):
         """Stage 1 (``flexarm.inversion.build_trajectory``) for ``arm`` carrying each of ``payloads`` (kg);
         ``base``: an already solved member (its payload is not solved again)."""
-        from .inversion import build_trajectory
+        from .inversion import InversionSettings, build_trajectory
 
         members = [] if base is None else [base]
         done = {tr.arm.payload_mass for tr in members}
+        settings = settings or InversionSettings()
         members += [build_trajectory(arm.replace(payload_mass=float(m)), circle, settings=settings)
                     for m in sorted(set(map(float, payloads)) - done)]
         return cls(members)

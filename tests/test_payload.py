@@ -164,3 +164,11 @@ def test_cli_payload_options(capsys):
             _payload_list(bad)
     assert main(["simulate", "--variant", "rigid", "--engine", "fmu"]) == 2
     assert "runs in process only" in capsys.readouterr().err
+
+
+def test_family_solve_is_stage1_at_each_payload(family):
+    """What `flexarm simulate --engine inprocess --variant adaptive` builds: the base member kept, the others
+    solved with the default stage-1 settings, as the build's cache holds them (~3 s of stage 1)."""
+    solved = PayloadFamily.solve(H.NOMINAL, (0.0, 5.0), base=family.members[0])
+    assert solved.members[0] is family.members[0]
+    assert np.array_equal(solved.members[1].tau_ff, family.members[2].tau_ff)
