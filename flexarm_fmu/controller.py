@@ -3,7 +3,10 @@
 Thin adapter: the law is ``flexarm.controller.ArmController`` (the component the in-process loop steps), the
 variables are the table ``interface.CONTROLLER``, the FMI glue is ``glue``. The stage-1 trajectory is baked
 into ``resources/trajectory.npz`` and loaded with ``flexarm.trajectory.load_trajectory`` at initialisation
-(checked against the nominal arm). tau is direct feedthrough: it is computed from the inputs q, dq set last
+(checked against the nominal arm), with the payload family's other members from
+``resources/payload_family.npz``: the law is ``flexarm.payload.PayloadController``, the feedforward scheduled on
+``payload_mass`` or its online estimate (at the nominal payload without estimation: the ArmController of the
+trajectory itself, the paper's robust controller). tau is direct feedthrough: it is computed from the inputs q, dq set last
 whenever it is read, at the controller's current time (+ time_offset), with the same feedforward lead as
 ``flexarm.simulate.simulate_closed_loop`` (half the DefaultExperiment step).
 
@@ -24,19 +27,19 @@ import numpy as np
 
 import flexarm
 from flexarm.control import ControllerSettings
-from flexarm.controller import ArmController, ControllerOutputs
 from flexarm.interpolation import TrajectoryInterpolator
 from flexarm.model import build_model
 from flexarm.params import ArmParameters
+from flexarm.payload import PayloadController, PayloadControllerOutputs, PayloadFamily
 from flexarm.prediction import DelayCompensator
-from flexarm.trajectory import TrajectoryFileError, load_trajectory
+from flexarm.trajectory import TrajectoryFileError, load_family, load_trajectory
 
 from . import glue
 
 
 class RobustController(glue.FlexarmSlave):
     ROLE = "controller"
-    OUTPUTS = ControllerOutputs
+    OUTPUTS = PayloadControllerOutputs
     REJECTED_CONSEQUENCE = "the outputs are NaN and doStep fails until a valid value is set"
 
     def __init__(self, **kwargs):
@@ -46,10 +49,10 @@ class RobustController(glue.FlexarmSlave):
         self.q, self.dq = self.input_view("q"), self.input_view("dq")
         self._t0 = self._time = float(self.build["start_time"])
         self._init_error = None
-        self._reference = None  # TrajectoryInterpolator of the baked trajectory, once loaded
-        self._nominal = None
-        self._controller = None  # ArmController of the current parameters, built when first needed
-        self._outputs = None  # [tau, q_ref, tip_ref] at the current time and inputs; None = to compute
+        self._reference = None  # PayloadFamily of the baked trajectories, once loaded
+        self._controller = None  # PayloadController of the current parameters, built when first needed
+        self._outputs = None  # [tau, q_ref, tip_ref, payload_estimate] at the current time and inputs; None = to compute
+        self._estimator_state = None  # the estimator's state to resume from (FMU state), else None
         self._reported = set()
         self._compensator = None  # DelayCompensator of the nominal model and trajectory, once loaded
         self._tau_vrs = frozenset(vr for vr, v in self._variables.items() if v.signal.name == "tau")
@@ -66,7 +69,8 @@ class RobustController(glue.FlexarmSlave):
         defaults = ControllerSettings()
         return {"Kp": float(defaults.Kp), "Kv": float(defaults.Kv), "feedforward": True, "feedback": True,
                 "time_offset": 0.0, "feedforward_lead": float(defaults.lead(build["step_size"])),
-                "input_delay_steps": -1}
+                "input_delay_steps": -1,
+                "payload_mass": float(build["nominal_arm"]["payload_mass"]), "payload_estimation": False}
 
     def initial_inputs(self, build):
         return np.concatenate([np.array(build["q0"], float), np.zeros(self.n_links)])
@@ -78,6 +82,7 @@ class RobustController(glue.FlexarmSlave):
 
     def _parameters_changed(self):
         self._controller = self._outputs = None
+        self._estimator_state = None  # a new controller starts its estimate from payload_mass
 
     def _output_array(self):
         if self._outputs is None:
@@ -110,13 +115,22 @@ class RobustController(glue.FlexarmSlave):
         unavailable (the reason is logged once)."""
         n = self.n_links
         nan = np.full(n, math.nan)
+        unavailable = PayloadControllerOutputs(nan, nan, np.full(2, math.nan), np.full(1, math.nan))
         if not self._ready():
-            return self.pack(ControllerOutputs(nan, nan, np.full(2, math.nan)))
+            return self.pack(unavailable)
         p = self.parameters
         if self._controller is None:
             settings = ControllerSettings(Kp=p["Kp"], Kv=p["Kv"], feedforward=p["feedforward"],
                                           feedback=p["feedback"], feedforward_lead=p["feedforward_lead"])
-            self._controller = ArmController(self._nominal, self._reference, settings, lead=p["feedforward_lead"])
+            try:
+                self._controller = PayloadController(self._reference, settings, lead=p["feedforward_lead"],
+                                                     payload_mass=p["payload_mass"],
+                                                     estimation=p["payload_estimation"])
+            except ValueError as exc:
+                self._error_once(f"outputs unavailable: {exc}")
+                return self.pack(unavailable)
+            if self._estimator_state is not None:
+                self._controller.set_state(self._estimator_state)
         t = self._time + p["time_offset"]
         if all(map(math.isfinite, self._inputs.tolist())):
             try:
@@ -128,10 +142,11 @@ class RobustController(glue.FlexarmSlave):
                    for i, v in enumerate(values.tolist()) if not math.isfinite(v)]
             self._error_once(f"tau at t = {self._time:.6g} s not computed: input {', '.join(bad)} not finite")
         try:
-            return self.pack(ControllerOutputs(nan, *self._controller.references(t)))
+            return self.pack(PayloadControllerOutputs(nan, *self._controller.references(t),
+                                                      np.array([self._controller.estimate])))
         except Exception as exc:
             self._error_once(f"reference at t = {t!r} s failed: {type(exc).__name__}: {exc}")
-            return self.pack(ControllerOutputs(nan, nan, np.full(2, math.nan)))
+            return self.pack(unavailable)
 
     def _joint_state(self, t):
         """(q, dq) for Eq. 8 at t: the inputs, or the state predicted from them if they are a step old."""
@@ -167,13 +182,18 @@ class RobustController(glue.FlexarmSlave):
         try:
             nominal = ArmParameters.from_dict(self.build["nominal_arm"])
             trajectory = load_trajectory(path, expected_arm=nominal)
-            self._reference = TrajectoryInterpolator(trajectory)
-            self._nominal = build_model(nominal)
-            self._compensator = DelayCompensator(self._nominal, self._reference)
+            members = [trajectory]
+            if self.build.get("payload_family"):
+                members += load_family(os.path.join(self.resources, self.build["payload_family"]), nominal)
+            self._reference = PayloadFamily(members)
+            # the one-step prediction for masters one step behind runs on the nominal model and the
+            # nominal trajectory's elastic state (it corrects itself by the last prediction's miss)
+            self._compensator = DelayCompensator(build_model(nominal), TrajectoryInterpolator(trajectory))
             self._controller = self._outputs = None
             self._init_error = None
             self.rep.info(f"trajectory {path} loaded: [{trajectory.t_start}, {trajectory.t_end}] s, "
-                          f"{len(trajectory.times)} samples, arm hash {nominal.parameter_hash()[:16]}")
+                          f"{len(trajectory.times)} samples, arm hash {nominal.parameter_hash()[:16]}; payload "
+                          f"family {self._reference.payloads.tolist()} kg")
         except TrajectoryFileError as exc:
             self._reference = self._outputs = None
             self._init_error = f"trajectory not loaded: {exc}"
@@ -199,6 +219,8 @@ class RobustController(glue.FlexarmSlave):
         if self._tau_read is None:  # not read at this point: the plant holds what it would have read
             self._tau_read = self._output_array()[:self.n_links].copy()
         self._held_tau, self._last_step, self._tau_read = self._tau_read, float(step_size), None
+        if self._controller is None:
+            return self.rep.error("doStep refused: the controller could not be set up (see the log)")
         self._time = float(current_time) + float(step_size)
         self._outputs = None
         self._inputs_current = False
@@ -213,7 +235,9 @@ class RobustController(glue.FlexarmSlave):
                 "tau_read": self._tau_read, "held_tau": self._held_tau,
                 "prediction_times": np.array([time for time, _ in predictions], float),
                 "prediction_q": np.array([p.q for _, p in predictions], float).reshape(-1, self.n_links),
-                "prediction_dq": np.array([p.dq for _, p in predictions], float).reshape(-1, self.n_links)}
+                "prediction_dq": np.array([p.dq for _, p in predictions], float).reshape(-1, self.n_links),
+                **_estimator_record(self._controller.get_state() if self._controller is not None
+                                    else self._estimator_state)}
 
     def _restore(self, values):
         times = [values["time"], values["t0"], values["last_step"]]
@@ -239,5 +263,68 @@ class RobustController(glue.FlexarmSlave):
         self._last_step = None if math.isnan(times[2][0]) else float(times[2][0])
         self._inputs_current = bool(current[0])
         self._tau_read, self._held_tau = (None if t is None else t.copy() for t in torques)
+        estimator = _estimator_state(values, n)
         if self._compensator is not None:
             self._compensator.restore(list(zip(stamps.tolist(), zip(pq.reshape(-1, n), pdq.reshape(-1, n)))))
+        self._estimator_state = estimator
+
+
+_ESTIMATOR_SCALARS = ("estimate", "prior", "sum_py", "sum_pp")
+_ESTIMATOR_LAST = ("q", "dq", "tau", "ahead")
+
+
+def _estimator_record(state) -> dict:
+    """The payload estimator's state (``PayloadController.get_state``, or None before the controller exists) as
+    named plain arrays for the FMU state format."""
+    record = {f"estimator.{k}": None for k in (*_ESTIMATOR_SCALARS, "y_f", "phi_f", "last_t",
+                                              *(f"last_{k}" for k in _ESTIMATOR_LAST))}
+    if state is None:
+        return record
+    for key in _ESTIMATOR_SCALARS:
+        if key in state:
+            record[f"estimator.{key}"] = np.array([float(state[key])])
+    for key in ("y_f", "phi_f"):
+        if key in state:
+            record[f"estimator.{key}"] = np.asarray(state[key], float)
+    if state.get("last") is not None:
+        t, *arrays = state["last"]
+        record["estimator.last_t"] = np.array([float(t)])
+        record.update({f"estimator.last_{k}": np.asarray(a, float) for k, a in zip(_ESTIMATOR_LAST, arrays)})
+    return record
+
+
+def _estimator_state(values: dict, n_links: int):
+    """``_estimator_record``'s inverse, every value checked (ValueError: the state does not fit)."""
+    def number(key):
+        v = values.get(f"estimator.{key}")
+        if v is None:
+            return None
+        if not (isinstance(v, np.ndarray) and v.dtype.kind == "f" and v.shape == (1,) and np.isfinite(v).all()):
+            raise ValueError(f"estimator.{key} = {v!r} is not one finite number")
+        return float(v[0])
+
+    def vector(key, size=None):
+        v = values.get(f"estimator.{key}")
+        if v is None:
+            return None
+        if not (isinstance(v, np.ndarray) and v.dtype.kind == "f" and v.ndim == 1 and (size is None or v.size == size)):
+            raise ValueError(f"estimator.{key} is not {size or 'a vector of'} numbers")
+        return v.copy()
+
+    scalars = {key: number(key) for key in _ESTIMATOR_SCALARS}
+    if scalars["estimate"] is None:
+        return None
+    state = {"estimate": scalars["estimate"]}
+    if scalars["prior"] is None:  # saved without estimation
+        return state
+    if None in scalars.values():
+        raise ValueError("the payload estimator's state is incomplete")
+    state.update(scalars, y_f=vector("y_f", n_links), phi_f=vector("phi_f", n_links))
+    if state["y_f"] is None or state["phi_f"] is None:
+        raise ValueError("the payload estimator's filtered signals are missing")
+    t = number("last_t")
+    last = [vector("last_q", n_links), vector("last_dq", n_links), vector("last_tau", n_links), vector("last_ahead")]
+    state["last"] = None if t is None else (t, *last)
+    if t is not None and any(a is None for a in last):
+        raise ValueError("the payload estimator's last evidence is incomplete")
+    return state

@@ -167,6 +167,12 @@ CONTROLLER = (
     _scalar("input_delay_steps", "Integer", "parameter", "fixed", "how old the inputs q, dq are when tau is "
             "read: 0 current, 1 one communication step (predicted forward on the nominal model), -1 detect "
             "(one step if tau is read after a doStep before new inputs are set)", rule="delay"),
+    _scalar("payload_estimate", "Real", "output", "continuous", "payload the feedforward is scheduled on "
+            "(payload_mass, or its online estimate; flexarm.payload)", "kg"),
+    _scalar("payload_mass", "Real", "parameter", "fixed", "tip payload the arm carries, as far as known: the "
+            "feedforward is scheduled on it (within the baked payload family's range)", "kg", rule=">=0"),
+    _scalar("payload_estimation", "Boolean", "parameter", "fixed", "estimate the payload online from q, dq and "
+            "the own torque, starting from payload_mass (flexarm.payload)"),
 )
 
 

@@ -1,6 +1,7 @@
 """Regression of the closed loop through the FMUs against committed reference results.
 
-Scenarios: payload 0 and 5 kg x Gauss-Seidel and Jacobi coupling (``SCENARIOS``), each a
+Scenarios: payload 0 and 5 kg x Gauss-Seidel and Jacobi coupling, and the adaptive variant at 0 and 5 kg
+(Gauss-Seidel) (``SCENARIOS``), each a
 ``harness.closed_loop.fmu_loop`` over the FMUs' whole DefaultExperiment window (the trajectory window,
 13 s on the paper scenario), 1 ms step. References are ``REFERENCE_DIR/<scenario>.csv``
 (``harness/reference/``, installed with the package) in ``fmpy.util.write_csv``/``read_csv`` format.
@@ -47,6 +48,9 @@ STEP = 1e-3
 PLANT_GEOMETRY = "linear"
 SCENARIOS = [{"name": f"payload{m:g}_{c}", "payload_kg": float(m), "coupling": c}
              for m in (0.0, 5.0) for c in ("gauss-seidel", "jacobi")]
+# the adaptive variant (flexarm.payload: the payload estimated online, unknown to the controller)
+SCENARIOS += [{"name": f"adaptive_payload{m:g}_gauss-seidel", "payload_kg": float(m), "coupling": "gauss-seidel",
+               "controller": {"payload_estimation": True}} for m in (0.0, 5.0)]
 # tube = max(TUBE_MARGIN * largest deviation measured between environments, TUBE_FLOOR * max |y_ref|)
 TUBE_MARGIN = 10.0
 TUBE_FLOOR = 1e-12  # relative: a few thousand ulps, where the reruns agree bit for bit
@@ -233,7 +237,7 @@ def _run_scenarios(plant_fmu, controller_fmu, scenarios, stop_time, step, settin
             runs.append(fmu_loop(str(plant_fmu), str(controller_fmu), payload_kg=s["payload_kg"], step=step,
                                  coupling=s["coupling"], stop_time=stop_time,
                                  plant_start={"geometry": s.get("geometry", PLANT_GEOMETRY), **settings.get("plant", {})},
-                                 controller_start=settings.get("controller")))
+                                 controller_start={**s.get("controller", {}), **settings.get("controller", {})}))
         except ValueError as exc:  # an FMU refused its setup: a run that never started
             runs.append(LoopResult(np.zeros(0, [("time", float)]), False, stop_time or math.nan, str(exc), 0.0, []))
     return runs
