@@ -260,3 +260,20 @@ def test_simulate_open_loop_grid_and_held_torque():
     np.testing.assert_array_equal(q[-1], manual.q)
     np.testing.assert_array_equal(qd[-1], manual.qd)
 
+
+
+@pytest.mark.parametrize("rho_inf", [0.9, 1.0, 0.5])
+def test_coefficients_are_chung_hulberts(rho_inf):
+    """Generalized-alpha for second-order systems (Chung & Hulbert 1993, Eqs. 25 and 17): alpha_m =
+    (2 rho - 1) / (rho + 1), alpha_f = rho / (rho + 1), gamma = 1/2 - alpha_m + alpha_f, beta = 1/4
+    (1 - alpha_m + alpha_f)^2, written out here and pinned at the default rho_inf = 0.9 (alpha_m = 8/19,
+    alpha_f = 9/19, gamma = 21/38, beta = 0.25 (20/19)^2): second order, unconditionally stable, and
+    the high-frequency dissipation rho_inf."""
+    alpha_m, alpha_f, beta, gamma = IntegratorSettings(rho_inf=rho_inf).coefficients
+    assert alpha_m == pytest.approx((2 * rho_inf - 1) / (rho_inf + 1), rel=1e-15)
+    assert alpha_f == pytest.approx(rho_inf / (rho_inf + 1), rel=1e-15)
+    assert gamma == pytest.approx(0.5 - alpha_m + alpha_f, rel=1e-15)
+    assert beta == pytest.approx(0.25 * (1 - alpha_m + alpha_f) ** 2, rel=1e-15)
+    if rho_inf == 0.9:
+        assert (alpha_m, alpha_f, gamma, beta) == pytest.approx((8 / 19, 9 / 19, 21 / 38, 0.25 * (20 / 19) ** 2),
+                                                               rel=1e-15)
