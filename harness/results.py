@@ -93,7 +93,7 @@ def render(results: dict) -> dict[str, str]:
     stage2 = stage2_table(rows) + (
         f"\n\nIn-process rows: the trajectory window [{window[0]:g}, {window[1]:g}] s plus "
         f"{results['rest_s']:g} s of held final reference;\nFMU rows: the FMUs' DefaultExperiment window (the "
-        f"trajectory window), Gauss-Seidel, h = 1 ms.\nPayload unknown to the controller.")
+        f"trajectory window), Gauss-Seidel, h = 1 ms.\nPayload unknown to the controller (adaptive: estimated online from 0 kg).")
     ratio = {r["payload_kg"]: None for r in in_process}
     for payload in ratio:
         by_variant = {r["variant"]: r["tip_error_max_m"] for r in in_process if r["payload_kg"] == payload}
