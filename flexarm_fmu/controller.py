@@ -54,7 +54,8 @@ class RobustController(glue.FlexarmSlave):
         self._outputs = None  # [tau, q_ref, tip_ref, payload_estimate] at the current time and inputs; None = to compute
         self._estimator_state = None  # the estimator's state to resume from (FMU state), else None
         self._reported = set()
-        self._compensator = None  # DelayCompensator of the nominal model and trajectory, once loaded
+        self._compensator = None  # DelayCompensator of the nominal model and trajectory, once a delay is seen
+        self._nominal_trajectory = None  # (nominal arm, stage-1 trajectory) the compensator is built from
         self._tau_vrs = frozenset(vr for vr, v in self._variables.items() if v.signal.name == "tau")
         self._reset_delay_tracking()
 
@@ -157,7 +158,14 @@ class RobustController(glue.FlexarmSlave):
         if mode == -1:
             self._info_once(f"tau read after doStep before q, dq were set: they are taken as measured one step "
                             f"({self._last_step:g} s) earlier and the joint state is predicted (input_delay_steps = -1)")
-        return self._compensator.current_state(t, self._last_step, self.q, self.dq, self._held_tau)
+        return self._delay_compensator().current_state(t, self._last_step, self.q, self.dq, self._held_tau)
+
+    def _delay_compensator(self) -> DelayCompensator:
+        # built when a master one step behind is first seen: a Gauss-Seidel master never needs its model
+        if self._compensator is None:
+            nominal, trajectory = self._nominal_trajectory
+            self._compensator = DelayCompensator(build_model(nominal), TrajectoryInterpolator(trajectory))
+        return self._compensator
 
     def _info_once(self, msg):
         if msg not in self._reported:
@@ -188,7 +196,7 @@ class RobustController(glue.FlexarmSlave):
             self._reference = PayloadFamily(members)
             # the one-step prediction for masters one step behind runs on the nominal model and the
             # nominal trajectory's elastic state (it corrects itself by the last prediction's miss)
-            self._compensator = DelayCompensator(build_model(nominal), TrajectoryInterpolator(trajectory))
+            self._nominal_trajectory, self._compensator = (nominal, trajectory), None
             self._controller = self._outputs = None
             self._init_error = None
             self.rep.info(f"trajectory {path} loaded: [{trajectory.t_start}, {trajectory.t_end}] s, "
@@ -264,8 +272,10 @@ class RobustController(glue.FlexarmSlave):
         self._inputs_current = bool(current[0])
         self._tau_read, self._held_tau = (None if t is None else t.copy() for t in torques)
         estimator = _estimator_state(values, n)
-        if self._compensator is not None:
-            self._compensator.restore(list(zip(stamps.tolist(), zip(pq.reshape(-1, n), pdq.reshape(-1, n)))))
+        if stamps.size:
+            self._delay_compensator().restore(list(zip(stamps.tolist(), zip(pq.reshape(-1, n), pdq.reshape(-1, n)))))
+        elif self._compensator is not None:
+            self._compensator.restore(())
         self._estimator_state = estimator
 
 

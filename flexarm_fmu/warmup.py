@@ -4,8 +4,7 @@
 
 loads the staged FMU the way pythonfmu does (``RESOURCES_DIR`` on ``sys.path``, its entry module imported
 by name), instantiates its slave and runs what a co-simulation
-runs: set up, initialise, a few steps with inputs set and outputs read, and outputs read once more
-before new inputs are set. Every kernel the FMU calls is then
+runs: set up, initialise, a few steps with inputs set and outputs read. Every kernel the FMU calls is then
 compiled and cached next to the vendored sources, from where the build ships it (numba's cache is keyed by
 the module's unique name and the sources' mtime, which the build fixes and the FMU pins again at start-up).
 """
@@ -40,7 +39,6 @@ def warm(resources: str, entry_module: str) -> float:
         values = slave.get_real(outputs)
         if not slave.do_step(config["start_time"] + k * h, h):
             raise RuntimeError(f"warm-up step {k} of {config['slave_class']} failed: {slave.log_queue}")
-    values += slave.get_real(outputs)  # before new inputs, as a Jacobi master reads (the controller predicts)
     if not all(abs(v) < float("inf") for v in values):
         raise RuntimeError(f"warm-up of {config['slave_class']} gave non-finite outputs {values}")
     return time.perf_counter() - start
