@@ -277,3 +277,25 @@ def test_coefficients_are_chung_hulberts(rho_inf):
     if rho_inf == 0.9:
         assert (alpha_m, alpha_f, gamma, beta) == pytest.approx((8 / 19, 9 / 19, 21 / 38, 0.25 * (20 / 19) ** 2),
                                                                rel=1e-15)
+
+
+def test_error_control_resolves_torque_reversals_on_the_bare_arm():
+    """The local error control is what keeps the plant accurate where torque jumps ring the stiff modes: the bare
+    Table 1 arm (no motors, no damping), n_e = 2, a 2000 (1, 0.4, 0.1) N.m square wave reversing every 20 ms,
+    0.2 s in 1 ms communication steps, against the same model on 10 us steps. Measured: 1.0e-3 (m or rad, any
+    coordinate) with the default error_tol = 1e-6; 5.8e-2 with error_tol = 1e-3, i.e. with the error control
+    practically off. The bound is 3x the measured error."""
+    model = fm.build_model(ArmParameters(n_elements=2, damping_ratio=0.0))
+    q0 = np.zeros(model.n_dof)
+    q0[:3] = (0.3, 0.6, 0.9)
+
+    def run(settings):
+        state = initial_state(model, q0)
+        for k in range(200):
+            tau = 2000.0 * np.array([1.0, 0.4, 0.1]) * (1.0 if (k // 20) % 2 == 0 else -1.0)
+            state = advance(model, state, tau, 1e-3, settings)
+        return state.q
+
+    reference = run(IntegratorSettings(max_step=1e-5, error_tol=1e-9))
+    error = np.abs(run(IntegratorSettings()) - reference).max()
+    assert error <= 3e-3, f"default integrator {error:.3g} from the 10 us reference (measured 1.0e-3)"
