@@ -158,8 +158,8 @@ def accuracy_benchmark(elements=(2, 4, 8)) -> dict:
 
 
 def stage1_benchmark(repeats: int = 3, elements=(1, 2, 4, 8)) -> dict:
-    """Median wall time (s) of the default stage-1 computation (``build_trajectory``) per mesh, or the reason
-    a mesh is refused (the FEM tip output's spurious zeros outgrow the 1 ms grid beyond n_e = 2)."""
+    """Median wall time (s) of the default stage-1 computation (``build_trajectory``) per mesh (beyond n_e = 2
+    on the Craig-Bampton inversion model, see ``flexarm.inversion``), or the reason a mesh is refused."""
     from .inversion import InversionError, build_trajectory
     from .params import PAPER_ARM
 

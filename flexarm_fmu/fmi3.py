@@ -53,6 +53,16 @@ def adapter(resources: str, config: dict) -> type:
                                                           getter=lambda: self.time))
             self._worst = Fmi3Status.ok
 
+        def _Fmi3SlaveBase__apply_start_value(self, var):  # overrides the name-mangled private method
+            # pythonfmu3 reads start values through get_float64 & co. while the FMU is instantiated, where the
+            # FMI call sequence refuses them (the slave's guarded getters give NaN there): read the FMI 2.0
+            # slave's value directly, as the FMI 2.0 build does
+            if var.value_reference == self.time_vr:
+                var.start = self.time
+                return
+            kind = self.slave._variables[var.value_reference].signal.type
+            var.start = self.slave._get(f"fmi2Get{kind}", [var.value_reference], kind)[0]
+
         def _log_from_slave(self, msg, status=Fmi3Status.ok, category=None, debug=False):
             status = Fmi3Status(int(status))
             self._worst = max(self._worst, status)
