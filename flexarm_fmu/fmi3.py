@@ -11,6 +11,7 @@ refuses returns the status it logged (error), not pythonfmu3's default discard.
 
 from __future__ import annotations
 
+import numpy as np
 from pythonfmu3 import Fmi3Causality, Fmi3Slave, Fmi3Status, Fmi3Variability
 from pythonfmu3 import variables as fmi3_variables
 from pythonfmu3.default_experiment import DefaultExperiment
@@ -121,11 +122,17 @@ def adapter(resources: str, config: dict) -> type:
 
         # ------------------------------------------------------------------------ state
         def _get_fmu_state(self):
-            return {"slave": self.slave._get_fmu_state(), "time": self.time}
+            state = self.slave._get_fmu_state()  # a state_format.SavedState (None if refused, logged)
+            if state is not None:
+                state.values["fmi3/time"] = np.array([self.time])  # beside the slave's own records
+            return state
 
         def _set_fmu_state(self, state):
-            self.slave._set_fmu_state(state["slave"])
-            self.time = state["time"]
+            saved = getattr(state, "values", {}).get("fmi3/time")
+            restored = self.slave._set_fmu_state(state)  # checks everything else; changes nothing if refused
+            if restored is True and isinstance(saved, np.ndarray) and saved.shape == (1,) and np.isfinite(saved[0]):
+                self.time = float(saved[0])
+            return restored
 
         @staticmethod
         def _fmu_state_to_bytes(state):

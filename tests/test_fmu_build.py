@@ -196,6 +196,8 @@ def test_plant_parameters_change_the_built_fmus_physics(built_fmus):
         return out
 
     s, vr, _ = H.slave(fmu, "q0")
+    s.setupExperiment(startTime=T0)
+    s.enterInitializationMode()  # FMI 2.0 allows fmi2GetReal from initialisation mode on
     q0 = s.getReal([vr[f"q0[{i}]"] for i in (1, 2, 3)])  # the FMU's own start posture (its stage-1 file's)
     s.freeInstance()
     nominal = run({})

@@ -124,9 +124,9 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
                        f"{np.abs(tip - loops['compensated'].tip[:m]).max():.3g} m")
         comp_max, comp_rms = figures["compensated"]
         # same law, same coupling and compensation, both plants start undeformed: the figures agree to round-off
-        # (measured: tips 4e-14 m apart)
-        assert abs(cosim_max - comp_max) <= 1e-9 * comp_max
-        assert abs(cosim_rms - comp_rms) <= 1e-9 * comp_rms
+        # (measured: max 2.9e-15 m apart at 0 kg, 9e-9 of it; tips 4e-14 m apart); bound 10x the round-off
+        assert abs(cosim_max - comp_max) <= max(1e-9 * comp_max, 3e-14)
+        assert abs(cosim_rms - comp_rms) <= max(1e-9 * comp_rms, 3e-14)
         assert cosim_max <= figures["jacobi"][0]  # no worse than without the prediction (5 kg: 51.19 mm)
         if payload == 0.0:
             assert cosim_max < 10e-6  # issue 14's target; measured 0.315 um (Gauss-Seidel: 0.315 um)
