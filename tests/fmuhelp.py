@@ -8,6 +8,7 @@ it dangling and the next FMU message segfaults. So every instance here uses the 
 from __future__ import annotations
 
 import shutil
+import subprocess
 import time
 from pathlib import Path
 
@@ -17,6 +18,7 @@ from flexarm.params import PAPER_ARM
 from flexarm.reference import CircleTrajectory
 from flexarm_fmu import interface
 from harness.build import build_fmus
+from harness.build.shim import SHIM_SOURCES  # the FMI 2.0 headers
 from harness.build.trajectories import stage1_trajectory
 from harness.master import fmi_log  # the one process-wide logger: fmpy keeps only the last
 
@@ -131,4 +133,18 @@ def copy_unzipped(fmu, dest: Path) -> Path:
     """A private extracted copy of an FMU (to modify its resources)."""
     src = Path(extract(fmu))
     shutil.copytree(src, dest)
+    return dest
+
+
+HOST_SOURCE = Path(__file__).parent / "fmu_host" / "host.c"
+
+
+def compile_c_host(dest: Path) -> Path:
+    """The plain C host tests/fmu_host/host.c compiled to ``dest`` (the test is skipped without gcc)."""
+    import pytest
+
+    gcc = shutil.which("gcc")
+    if gcc is None:
+        pytest.skip("gcc not found: cannot compile the C host tests/fmu_host/host.c")
+    subprocess.run([gcc, "-O2", "-Wall", "-o", str(dest), str(HOST_SOURCE), "-ldl", f"-I{SHIM_SOURCES}"], check=True)
     return dest

@@ -1,9 +1,7 @@
 """Non-fmpy hosts: a C master (no Python in the host, empty environment) and libcosim (Jacobi)."""
-import shutil
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,19 +9,12 @@ import pytest
 import fmuhelp as H
 
 from flexarm_fmu import interface
-from harness.build.shim import SHIM_SOURCES  # the FMI 2.0 headers
 
-HOST_DIR = Path(__file__).parent / "fmu_host"
 N_HOST = 1000  # 1 s of closed loop at 1 ms
 
 
 def test_c_host_closed_loop(built_fmus, tmp_path):
-    gcc = shutil.which("gcc")
-    if gcc is None:
-        pytest.skip("gcc not found: cannot compile the C host tests/fmu_host/host.c")
-    exe = tmp_path / "host"
-    subprocess.run([gcc, "-O2", "-Wall", "-o", str(exe), str(HOST_DIR / "host.c"), "-ldl", f"-I{SHIM_SOURCES}"],
-                   check=True)
+    exe = H.compile_c_host(tmp_path / "host")
     plant = H.copy_unzipped(built_fmus["plant"]["path"], tmp_path / "plant")
     ctrl = H.copy_unzipped(built_fmus["controller"]["path"], tmp_path / "ctrl")
     t = time.perf_counter()

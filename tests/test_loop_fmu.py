@@ -1,11 +1,9 @@
 """FlexArmLoop.fmu (plant and controller in one FMU container, Gauss-Seidel inside): validation, and the paper
 scenario in fmpy, libcosim and the C host against the fmpy master's Gauss-Seidel run of the two FMUs."""
 import json
-import shutil
 import subprocess
 import sys
 import zipfile
-from pathlib import Path
 from xml.etree import ElementTree as ET
 
 import numpy as np
@@ -14,11 +12,9 @@ import pytest
 import fmuhelp as H
 from harness.build import PLATFORMS, STEP_SIZE
 from harness.build.loop_fmu import build_loop_fmu
-from harness.build.shim import SHIM_SOURCES
 from harness.closed_loop import fmu_loop
 
 TOLERANCE = 1e-9  # m, issue 14; measured 0.0 in every host (the same FMUs stepped in the same order)
-HOST_DIR = Path(__file__).parent / "fmu_host"
 
 
 @pytest.fixture(scope="module")
@@ -117,12 +113,7 @@ print("RESULT" + json.dumps(out))
 
 
 def test_loop_fmu_in_the_c_host_matches_the_master(loop_fmu, gauss_seidel, tmp_path):
-    gcc = shutil.which("gcc")
-    if gcc is None:
-        pytest.skip("gcc not found: cannot compile the C host tests/fmu_host/host.c")
-    exe = tmp_path / "host"
-    subprocess.run([gcc, "-O2", "-Wall", "-o", str(exe), str(HOST_DIR / "host.c"), "-ldl", f"-I{SHIM_SOURCES}"],
-                   check=True)
+    exe = H.compile_c_host(tmp_path / "host")
     loop_dir = H.copy_unzipped(loop_fmu, tmp_path / "loop")
     steps = 1000
     run = subprocess.run(["env", "-i", "PATH=/usr/bin:/bin", str(exe), "--loop", str(loop_dir), str(steps), "0.001",

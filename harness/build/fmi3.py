@@ -27,6 +27,7 @@ from flexarm_fmu.runtime import BUILD_CONFIG, FIXED_MTIME
 
 from .archive import content_guid, read_zip, write_zip
 from .documentation import documentation
+from .model_description import declare_units, in_schema_order
 from .sources import FMU_PACKAGE
 
 PLATFORMS_FMI3 = ("x86_64-linux",)  # the platform a test runs them on; pythonfmu3 also ships x86_64-windows
@@ -98,17 +99,7 @@ def complete(md: bytes, role: str, n_links: int) -> bytes:
     if set(written) != set(table) | {"time"}:
         raise ValueError(f"{role} FMI 3.0 variables {sorted(written)} differ from the interface table")
     vr = {name: sv.get("valueReference") for name, sv in written.items()}
-    units = set()
-    for name, v in table.items():
-        if v.signal.type == "Real" and v.signal.unit:
-            written[name].set("unit", v.signal.unit)
-            units.add(v.signal.unit)
-    for old in root.findall("UnitDefinitions") + root.findall("ModelStructure"):
-        root.remove(old)
-    if units:
-        definitions = ET.SubElement(root, "UnitDefinitions")
-        for unit in sorted(units):
-            ET.SubElement(definitions, "Unit", name=unit)
+    declare_units(root, [(written[name], v) for name, v in table.items()])
     structure = ET.SubElement(root, "ModelStructure")
     outputs = [v for v in table.values() if v.signal.causality == "output"]
     for v in outputs:
@@ -117,9 +108,6 @@ def complete(md: bytes, role: str, n_links: int) -> bytes:
                       dependencies=" ".join(vr[name] for name in inputs))
     for v in outputs:
         ET.SubElement(structure, "InitialUnknown", valueReference=vr[v.name])
-    children = sorted(root, key=lambda e: SCHEMA_ORDER.index(e.tag) if e.tag in SCHEMA_ORDER else len(SCHEMA_ORDER))
-    for child in list(root):
-        root.remove(child)
-    root.extend(children)
+    in_schema_order(root, SCHEMA_ORDER)
     ET.indent(root, "  ")
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)

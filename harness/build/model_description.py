@@ -21,6 +21,30 @@ SCHEMA_ORDER = ["CoSimulation", "ModelExchange", "UnitDefinitions", "TypeDefinit
                 "DefaultExperiment", "VendorAnnotations", "ModelVariables", "ModelStructure"]
 
 
+def declare_units(root, elements) -> None:
+    """Set each (XML element, interface.Variable) pair's unit on the element (Real variables with a unit) and
+    write the UnitDefinitions they use; the tool's own UnitDefinitions and ModelStructure are removed."""
+    units = set()
+    for element, v in elements:
+        if v.signal.type == "Real" and v.signal.unit:
+            element.set("unit", v.signal.unit)
+            units.add(v.signal.unit)
+    for old in root.findall("UnitDefinitions") + root.findall("ModelStructure"):
+        root.remove(old)
+    if units:
+        definitions = ET.SubElement(root, "UnitDefinitions")
+        for unit in sorted(units):
+            ET.SubElement(definitions, "Unit", name=unit)
+
+
+def in_schema_order(root, order) -> None:
+    """Reorder root's children as the schema's sequence ``order`` requires (unknown tags last)."""
+    children = sorted(root, key=lambda e: order.index(e.tag) if e.tag in order else len(order))
+    for child in list(root):
+        root.remove(child)
+    root.extend(children)
+
+
 def complete(md: bytes, role: str, n_links: int) -> bytes:
     root = ET.fromstring(md)
     root.attrib.pop("generationDateAndTime", None)
@@ -32,17 +56,7 @@ def complete(md: bytes, role: str, n_links: int) -> bytes:
         raise ValueError(f"{role} model description variables {[sv.get('name') for sv in written]} differ "
                          f"from the interface table {[v.name for v in table]}")
     index = {v.name: i + 1 for i, v in enumerate(table)}
-    units = set()
-    for sv, v in zip(written, table):
-        if v.signal.type == "Real" and v.signal.unit:
-            sv.find("Real").set("unit", v.signal.unit)
-            units.add(v.signal.unit)
-    for old in root.findall("UnitDefinitions") + root.findall("ModelStructure"):
-        root.remove(old)
-    if units:
-        definitions = ET.SubElement(root, "UnitDefinitions")
-        for unit in sorted(units):
-            ET.SubElement(definitions, "Unit", name=unit)
+    declare_units(root, [(sv.find("Real"), v) for sv, v in zip(written, table)])
     structure = ET.SubElement(root, "ModelStructure")
     outputs = [v for v in table if v.signal.causality == "output"]
     if outputs:
@@ -54,9 +68,6 @@ def complete(md: bytes, role: str, n_links: int) -> bytes:
         initial = ET.SubElement(structure, "InitialUnknowns")
         for v in outputs:
             ET.SubElement(initial, "Unknown", index=str(index[v.name]))
-    children = sorted(root, key=lambda e: SCHEMA_ORDER.index(e.tag) if e.tag in SCHEMA_ORDER else len(SCHEMA_ORDER))
-    for child in list(root):
-        root.remove(child)
-    root.extend(children)
+    in_schema_order(root, SCHEMA_ORDER)
     ET.indent(root, "  ")
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
