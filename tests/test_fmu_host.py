@@ -1,9 +1,7 @@
 """Non-fmpy hosts: a C master (no Python in the host, empty environment) and libcosim (Jacobi)."""
-import shutil
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,19 +9,12 @@ import pytest
 import fmuhelp as H
 
 from flexarm_fmu import interface
-from harness.build.shim import SHIM_SOURCES  # the FMI 2.0 headers
 
-HOST_DIR = Path(__file__).parent / "fmu_host"
 N_HOST = 1000  # 1 s of closed loop at 1 ms
 
 
 def test_c_host_closed_loop(built_fmus, tmp_path):
-    gcc = shutil.which("gcc")
-    if gcc is None:
-        pytest.skip("gcc not found: cannot compile the C host tests/fmu_host/host.c")
-    exe = tmp_path / "host"
-    subprocess.run([gcc, "-O2", "-Wall", "-o", str(exe), str(HOST_DIR / "host.c"), "-ldl", f"-I{SHIM_SOURCES}"],
-                   check=True)
+    exe = H.compile_c_host(tmp_path / "host")
     plant = H.copy_unzipped(built_fmus["plant"]["path"], tmp_path / "plant")
     ctrl = H.copy_unzipped(built_fmus["controller"]["path"], tmp_path / "ctrl")
     t = time.perf_counter()
@@ -124,9 +115,9 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
                        f"{np.abs(tip - loops['compensated'].tip[:m]).max():.3g} m")
         comp_max, comp_rms = figures["compensated"]
         # same law, same coupling and compensation, both plants start undeformed: the figures agree to round-off
-        # (measured: tips 4e-14 m apart)
-        assert abs(cosim_max - comp_max) <= 1e-9 * comp_max
-        assert abs(cosim_rms - comp_rms) <= 1e-9 * comp_rms
+        # (measured: max 2.9e-15 m apart at 0 kg, 9e-9 of it; tips 4e-14 m apart); bound 10x the round-off
+        assert abs(cosim_max - comp_max) <= max(1e-9 * comp_max, 3e-14)
+        assert abs(cosim_rms - comp_rms) <= max(1e-9 * comp_rms, 3e-14)
         assert cosim_max <= figures["jacobi"][0]  # no worse than without the prediction (5 kg: 51.19 mm)
         if payload == 0.0:
             assert cosim_max < 10e-6  # issue 14's target; measured 0.315 um (Gauss-Seidel: 0.315 um)
