@@ -976,3 +976,20 @@ def open_loop_replay(model, trajectory: Trajectory):
         state = advance(model, state, tau, trajectory.step)
         tips[k] = tip_position(model, state.q)
     return tips, np.linalg.norm(tips - trajectory.tip_desired, axis=1)
+
+
+def solve_payload_family(arm: ArmParameters, payloads, circle=None, settings: InversionSettings | None = None,
+                         base: Trajectory | None = None):
+    """Stage 1 (``build_trajectory``) for ``arm`` carrying each of ``payloads`` (kg), as a
+    ``flexarm.payload.PayloadFamily``; ``base``: an already solved member (its payload is not solved again).
+    Here, not in ``flexarm.payload``: the controller FMU vendors that module, and must not import stage 1 (it
+    would import scipy.signal and scipy.fft, whose uarray extension crashes an embedded interpreter's
+    Py_FinalizeEx)."""
+    from .payload import PayloadFamily
+
+    members = [] if base is None else [base]
+    done = {tr.arm.payload_mass for tr in members}
+    settings = settings or InversionSettings()
+    members += [build_trajectory(arm.replace(payload_mass=float(m)), circle, settings=settings)
+                for m in sorted(set(map(float, payloads)) - done)]
+    return PayloadFamily(members)

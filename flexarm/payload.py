@@ -81,19 +81,6 @@ class PayloadFamily:
         self.n_joints, self.n_elastic = first.n_joints, first.n_elastic
         self.packed = np.ascontiguousarray(np.stack([ref.packed for ref in self.interpolators]))
 
-    @classmethod
-    def solve(cls, arm: ArmParameters, payloads, circle=None, settings=None, base: Trajectory | None = None):
-        """Stage 1 (``flexarm.inversion.build_trajectory``) for ``arm`` carrying each of ``payloads`` (kg);
-        ``base``: an already solved member (its payload is not solved again)."""
-        from .inversion import InversionSettings, build_trajectory
-
-        members = [] if base is None else [base]
-        done = {tr.arm.payload_mass for tr in members}
-        settings = settings or InversionSettings()
-        members += [build_trajectory(arm.replace(payload_mass=float(m)), circle, settings=settings)
-                    for m in sorted(set(map(float, payloads)) - done)]
-        return cls(members)
-
     @property
     def arm(self) -> ArmParameters:
         """The arm without payload (every member's but for payload_mass)."""
@@ -122,9 +109,7 @@ class PayloadFamily:
 
 
 def payload_bracket(payloads, m):
-    """(j, u) of PayloadFamily.bracket. Plain Python: with it compiled and cached (numba), the controller FMU
-    crashed a C host at exit (heap corruption in Py_FinalizeEx, tests/test_fmu_host.py) even when the robust
-    path called nothing else of this module."""
+    """(j, u) of PayloadFamily.bracket (one search per controller evaluation: plain Python is enough)."""
     last = len(payloads) - 1
     if last == 0 or m <= payloads[0]:
         return 0, 0.0

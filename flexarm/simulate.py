@@ -291,10 +291,11 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
             settings = settings.replace(feedback=False)
     controller = None
     if variant == "adaptive":
-        from .payload import PayloadController, PayloadFamily
+        from .inversion import solve_payload_family
+        from .payload import PayloadController
 
-        family = family or PayloadFamily.solve(nominal, ADAPTIVE_PAYLOADS, _circle_from_metadata(trajectory),
-                                               base=trajectory)
+        family = family or solve_payload_family(nominal, ADAPTIVE_PAYLOADS, _circle_from_metadata(trajectory),
+                                                base=trajectory)
         controller = PayloadController(family, settings, lead=settings.lead(step), payload_mass=0.0,
                                        estimation=True)
     return simulate_closed_loop(plant_params, nominal, trajectory, settings, step=step, payload=payload_kg,

@@ -470,9 +470,8 @@ def cmd_demo(args) -> int:
     the paper scenario run through them with the fmpy master; results table, plots and FMUs in ``--out``."""
     from fmpy.util import write_csv
 
-    from flexarm.inversion import build_trajectory
+    from flexarm.inversion import build_trajectory, solve_payload_family
     from flexarm.metrics import tracking_metrics
-    from flexarm.payload import PayloadFamily
     from flexarm.plots import plot_closed_loop, plot_payload_estimate, plot_trajectory
     from flexarm.simulate import ADAPTIVE_PAYLOADS, VARIANTS, run_variant, simulate_closed_loop
     from flexarm.trajectory import save_trajectory
@@ -490,7 +489,7 @@ def cmd_demo(args) -> int:
     trajectory = build_trajectory(params, CircleTrajectory())
     save_trajectory(trajectory, out / "trajectory.npz")
     stage1_plots = plot_trajectory(trajectory, out / "plots")
-    family = PayloadFamily.solve(params, ADAPTIVE_PAYLOADS, base=trajectory)
+    family = solve_payload_family(params, ADAPTIVE_PAYLOADS, base=trajectory)
     rows, figures = [], {}
     for payload in (0.0, 5.0):
         for variant in VARIANTS:

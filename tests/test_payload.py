@@ -6,6 +6,7 @@ import pytest
 
 import fmuhelp as H
 from flexarm.control import ControllerSettings
+from flexarm.inversion import solve_payload_family
 from flexarm.payload import PayloadController, PayloadFamily, interpolation_error
 from flexarm.simulate import simulate_closed_loop
 from flexarm.trajectory import TrajectoryFileError, load_family, load_trajectory, save_family
@@ -169,6 +170,6 @@ def test_cli_payload_options(capsys):
 def test_family_solve_is_stage1_at_each_payload(family):
     """What `flexarm simulate --engine inprocess --variant adaptive` builds: the base member kept, the others
     solved with the default stage-1 settings, as the build's cache holds them (~3 s of stage 1)."""
-    solved = PayloadFamily.solve(H.NOMINAL, (0.0, 5.0), base=family.members[0])
+    solved = solve_payload_family(H.NOMINAL, (0.0, 5.0), base=family.members[0])
     assert solved.members[0] is family.members[0]
     assert np.array_equal(solved.members[1].tau_ff, family.members[2].tau_ff)
