@@ -253,11 +253,13 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
                 times=None, rest: float = 0.5, grid_step: float = 1e-3, step: float = 1e-3,
                 settings: ControllerSettings | None = None,
                 integrator_settings: IntegratorSettings | None = None, record_every: int = 1,
-                extra_rest: float = 0.0, coupling: str = "gauss-seidel", family=None) -> SimulationResult:
+                extra_rest: float = 0.0, coupling: str = "gauss-seidel", family=None,
+                t_end: float | None = None) -> SimulationResult:
     """Run one of the paper's scenarios on the FEM plant with a tip payload of ``payload_kg``.
 
     ``extra_rest`` (s) continues the run past the trajectory's end with the final reference held, to see
-    whether the errors settle (bounded) or keep growing (drift). ``coupling``: see ``simulate_closed_loop``.
+    whether the errors settle (bounded) or keep growing (drift); ``t_end`` (s) instead ends the run there.
+    ``coupling``: see ``simulate_closed_loop``.
 
     plant_params: default ``PAPER_ARM`` (Table 1, n_e = 2, geared motors). ``trajectory_si``: the stable-inversion trajectory
     (required for "feedforward" and "robust"; its metadata["arm"] is the nominal model, else the plant
@@ -300,4 +302,5 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
                                        estimation=True)
     return simulate_closed_loop(plant_params, nominal, trajectory, settings, step=step, payload=payload_kg,
                                 integrator_settings=integrator_settings, variant=variant, record_every=record_every,
-                                t_end=trajectory.t_end + extra_rest, coupling=coupling, controller=controller)
+                                t_end=trajectory.t_end + extra_rest if t_end is None else t_end,
+                                coupling=coupling, controller=controller)

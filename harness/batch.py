@@ -11,6 +11,11 @@ plus optional run settings ``stop_time``, ``step``, ``coupling`` and controller 
 the run ended) + ``status`` ("ok", "failed" = the run
 stopped early, "error" = an exception or a lost worker) and ``error``. A failing case never stops the sweep.
 
+``engine="inprocess"`` runs the same case with ``flexarm.simulate.run_variant`` instead: the plant FMU's arm
+(its build.json) with the case's parameters, the controller FMU's baked trajectory and payload family,
+Gauss-Seidel. The FMUs wrap exactly those components (bit-identical loops, tests/test_fmu_loop.py), at about
+a tenth of the cost per case, which is what makes a 200-sample Monte Carlo a matter of minutes.
+
 ``flexarm batch`` runs sweeps, ``flexarm bench --batch N`` runs ``batch_benchmark``.
 """
 
@@ -30,8 +35,13 @@ RUN_KEYS = ("stop_time", "step", "coupling", "variant")
 VARIANT_PARAMETERS = {"robust": {}, "adaptive": {"controller.payload_estimation": True}}
 
 
-def run_case(plant_fmu: str, controller_fmu: str, case: dict) -> dict:
-    """One co-simulation in this process; never raises. Used by ``run_batch`` on the workers."""
+ENGINES = ("fmu", "inprocess")
+IN_PROCESS_PARAMETERS = ("payload_mass", "youngs_modulus", "density")  # what the in-process engine varies
+
+
+def run_case(plant_fmu: str, controller_fmu: str, case: dict, engine: str = "fmu") -> dict:
+    """One co-simulation (or, ``engine="inprocess"``, its in-process twin) in this process; never raises. Used
+    by ``run_batch`` on the workers."""
     from .closed_loop import fmu_loop, loop_report
     from .master import fmi_log
 
@@ -40,6 +50,12 @@ def run_case(plant_fmu: str, controller_fmu: str, case: dict) -> dict:
     try:
         plant_start = {k: v for k, v in case.items() if k not in RUN_KEYS and not k.startswith("controller.")}
         controller_start = {k[len("controller."):]: v for k, v in case.items() if k.startswith("controller.")}
+        if engine == "inprocess":
+            row.update(_run_in_process(plant_fmu, controller_fmu, case, plant_start))
+            row["case_wall_s"] = time.perf_counter() - t0
+            return row
+        if engine != "fmu":
+            raise ValueError(f"engine = {engine!r} must be one of {ENGINES}")
         payload = float(plant_start.pop("payload_mass", 0.0))
         n_log = len(fmi_log().messages)  # the log is per process: keep only this run's messages
         run = fmu_loop(plant_fmu, controller_fmu, payload_kg=payload, step=case.get("step", 1e-3),
@@ -59,6 +75,58 @@ def run_case(plant_fmu: str, controller_fmu: str, case: dict) -> dict:
     return row
 
 
+_BAKED: dict = {}  # per worker process: (plant FMU, controller FMU) -> (plant arm, trajectory, family)
+
+
+def _baked(plant_fmu: str, controller_fmu: str):
+    """The plant FMU's arm and the controller FMU's stage-1 trajectory and payload family, read once per
+    process."""
+    key = (str(plant_fmu), str(controller_fmu))
+    if key not in _BAKED:
+        import json
+        import tempfile
+        import zipfile
+
+        from flexarm.params import ArmParameters
+        from flexarm.payload import PayloadFamily
+        from flexarm.trajectory import load_family, load_trajectory
+
+        with zipfile.ZipFile(plant_fmu) as z:
+            plant_arm = ArmParameters.from_dict(json.loads(z.read("resources/build.json"))["arm"])
+        with zipfile.ZipFile(controller_fmu) as z, tempfile.TemporaryDirectory() as tmp:
+            build = json.loads(z.read("resources/build.json"))
+            nominal = ArmParameters.from_dict(build["nominal_arm"])
+            trajectory = load_trajectory(z.extract(f"resources/{build['trajectory']}", tmp), expected_arm=nominal)
+            members = [trajectory]
+            if build.get("payload_family"):
+                members += load_family(z.extract(f"resources/{build['payload_family']}", tmp), nominal)
+        _BAKED[key] = plant_arm, trajectory, PayloadFamily(members)
+    return _BAKED[key]
+
+
+def _run_in_process(plant_fmu: str, controller_fmu: str, case: dict, plant_start: dict) -> dict:
+    """``run_case`` with ``flexarm.simulate.run_variant`` on the FMUs' arm and trajectories (module docstring)."""
+    from flexarm.metrics import tracking_metrics
+    from flexarm.simulate import run_variant
+
+    unsupported = sorted(set(plant_start) - set(IN_PROCESS_PARAMETERS)) + sorted(
+        k for k in case if k == "coupling" or k.startswith("controller."))
+    variant = case.get("variant", "robust")
+    expected = VARIANT_PARAMETERS.get(variant, {})
+    unsupported = [k for k in unsupported if k not in expected or case[k] != expected[k]]
+    if unsupported:
+        raise ValueError(f"the in-process engine runs Gauss-Seidel with the variant's own controller parameters "
+                         f"and varies only {', '.join(IN_PROCESS_PARAMETERS)}: not {unsupported}")
+    plant_arm, trajectory, family = _baked(plant_fmu, controller_fmu)
+    n = plant_arm.n_links
+    per_link = {k: (float(plant_start[k]),) * n for k in ("youngs_modulus", "density") if k in plant_start}
+    payload = float(plant_start.get("payload_mass", 0.0))
+    result = run_variant(variant, payload, trajectory, plant_params=plant_arm.replace(**per_link),
+                         step=float(case.get("step", 1e-3)), family=family, t_end=case.get("stop_time"))
+    return {**tracking_metrics(result), "payload_kg": payload, "completed": True, "message": "",
+            "last_time_s": float(result.times[-1]), "status": "ok", "error": ""}
+
+
 def _cluster(workers, scheduler):
     from dask.distributed import Client, LocalCluster
 
@@ -69,8 +137,10 @@ def _cluster(workers, scheduler):
     return Client(cluster), cluster
 
 
-def run_batch(plant_fmu, controller_fmu, cases: list[dict], workers=None, scheduler=None, progress=True) -> list[dict]:
-    """Run every case (a full ``fmu_loop``) on Dask, one case per task, rows in the order of ``cases``.
+def run_batch(plant_fmu, controller_fmu, cases: list[dict], workers=None, scheduler=None, progress=True,
+              engine: str = "fmu") -> list[dict]:
+    """Run every case (a full ``fmu_loop``, or its in-process twin: ``engine``, module docstring) on Dask, one
+    case per task, rows in the order of ``cases``.
 
     Default: a ``LocalCluster(n_workers=workers or cores, threads_per_worker=1, processes=True)`` made and
     closed here; ``scheduler`` = an address (or a ``dask.distributed.Client``) uses an existing one (its
@@ -78,12 +148,14 @@ def run_batch(plant_fmu, controller_fmu, cases: list[dict], workers=None, schedu
     ``progress`` and stdout is a terminal."""
     from dask.distributed import Client, as_completed
 
+    if engine not in ENGINES:
+        raise ValueError(f"engine = {engine!r} must be one of {ENGINES}")
     if isinstance(scheduler, Client):
         client, cluster, own = scheduler, None, False
     else:
         (client, cluster), own = _cluster(workers, scheduler), True
     try:
-        futures = [client.submit(run_case, str(plant_fmu), str(controller_fmu), dict(case), pure=False,
+        futures = [client.submit(run_case, str(plant_fmu), str(controller_fmu), dict(case), engine, pure=False,
                                  key=f"case-{i}-{time.time_ns()}") for i, case in enumerate(cases)]
         index = {f.key: i for i, f in enumerate(futures)}
         rows: list[dict | None] = [None] * len(cases)

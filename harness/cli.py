@@ -433,7 +433,7 @@ def cmd_batch(args) -> int:
     cases = variant_cases(cases, variants)
     plant, controller = _fmus()
     rows = run_batch(plant, controller, cases, workers=args.workers, scheduler=args.scheduler,
-                     progress=sys.stdout.isatty())
+                     progress=sys.stdout.isatty(), engine=args.engine)
     table = write_table(rows, args.out)
     plot = plot_summary(rows, str(args.out).rsplit(".", 1)[0] + ".png")
     failed = sum(r.get("status") != "ok" for r in rows)
@@ -770,6 +770,9 @@ def build_parser() -> argparse.ArgumentParser:
     batch.add_argument("--variants", nargs="+", choices=["robust", "adaptive"], default=None,
                        help="controller variants, every case run with each (default: robust and adaptive with "
                             "--samples, else robust)")
+    batch.add_argument("--engine", choices=["fmu", "inprocess"], default="fmu",
+                       help="fmu: co-simulate the FMUs (default); inprocess: the same components in process "
+                            "(the FMUs' arm and baked trajectories, whole window, ~10x faster per case)")
     batch.add_argument("--workers", type=int, default=None, help="local worker processes (default: cores)")
     batch.add_argument("--scheduler", default=None, help="address of an existing dask.distributed scheduler")
     batch.add_argument("--out", default=f"{DIST}/batch.csv", help="results table (.csv or .parquet)")

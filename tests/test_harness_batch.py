@@ -2,9 +2,11 @@
 
 import csv
 
+import numpy as np
 import pytest
 
-from harness.batch import monte_carlo_cases, payload_sweep, plot_summary, run_batch, run_case, write_table
+from harness.batch import (monte_carlo_cases, payload_sweep, plot_summary, run_batch, run_case, variant_cases,
+                           write_table)
 
 METRICS = ("tip_error_max_m", "tip_error_rms_m", "joint_error_max_rad", "joint_error_rms_rad",
            "max_tip_deflection_m", "payload_kg", "wall_s", "rtf", "completed", "message")
@@ -75,3 +77,22 @@ def test_cli_batch_on_an_existing_scheduler(loop_fmus, tmp_path, capsys):
     assert table[0]["status"] == "ok" and table[1]["status"] in ("failed", "error")
     assert float(table[0]["last_time_s"]) == pytest.approx(12.5)
     assert open(summary["plot"], "rb").read(4) == b"\x89PNG"
+
+
+def test_in_process_engine_is_the_fmu_loop(loop_fmus):
+    """``--engine inprocess`` (what the 200-sample Monte Carlo uses) gives the FMU engine's metrics for a
+    Monte Carlo case, both variants, over the first 1 s of the window (payload, E and rho off-nominal): the
+    tracking errors identical to the last bit (the FMUs wrap the same components)."""
+    plant, controller, _ = loop_fmus
+    cases = variant_cases([{"payload_mass": 3.7, "youngs_modulus": 2.1e11 * 1.03, "density": 7800 * 0.98,
+                            "stop_time": 0.5}])
+    for case in cases:
+        fmu, local = (run_case(plant, controller, case, engine=e) for e in ("fmu", "inprocess"))
+        assert fmu["status"] == local["status"] == "ok", (fmu.get("error"), local.get("error"))
+        for key in ("tip_error_max_m", "tip_error_rms_m", "joint_error_max_rad"):
+            assert np.array_equal(fmu[key], local[key]), (case["variant"], key, fmu[key], local[key])
+        # the FMU's deflection output and flexarm.model.tip_deflections round differently: 6e-16 relative
+        np.testing.assert_allclose(fmu["max_tip_deflection_m"], local["max_tip_deflection_m"], rtol=1e-14)
+    with pytest.raises(ValueError, match="engine"):
+        run_batch(plant, controller, cases, engine="gpu")
+    assert "varies only" in run_case(plant, controller, {"length": 2.0}, engine="inprocess")["error"]
