@@ -13,6 +13,7 @@ import argparse
 import functools
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -132,8 +133,6 @@ def cmd_modes(args) -> int:
 
 
 def cmd_trajectory(args) -> int:
-    import time
-
     from flexarm.baseline import rigid_inverse_trajectory
     from flexarm.inversion import build_trajectory, open_loop_replay, trajectory_inversion_model
     from flexarm.model import tip_deflections
@@ -580,6 +579,22 @@ def cmd_bench(args) -> int:
               f"{result['n_runs']} co-simulations through the FMUs on Dask (median of {result['repeats']}): 1 worker "
               f"{result['wall_s'][1]:.1f} s, 2 workers {result['wall_s'][2]:.1f} s, speed-up {result['ratio']:.2f}")
         return 0
+    if args.build:
+        import statistics
+        import tempfile
+
+        from .build import build_fmus
+
+        walls = []
+        for _ in range(args.build):  # warm: the stage-1 trajectory and the compiled kernels from dist/cache
+            with tempfile.TemporaryDirectory() as tmp:
+                start = time.perf_counter()
+                build_fmus(tmp, cache_dir=Path(DIST) / "cache")
+                walls.append(time.perf_counter() - start)
+        print(json.dumps({"build_wall_s": walls}) if args.json else
+              f"both FMUs built {args.build}x from the cache in {DIST}/cache: median {statistics.median(walls):.1f} s "
+              f"(min {min(walls):.1f}, max {max(walls):.1f})")
+        return 0
     if args.fmu_leak:
         from .leak import measure
 
@@ -710,6 +725,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="memory per FMU instance: CYCLES (default 1000) instantiate/initialise/step/free cycles "
                             "of each built FMU in one fresh process, resident-memory growth per cycle after 200 (without and "
                             "with a garbage collection after each cycle)")
+    bench.add_argument("--build", type=int, metavar="N", nargs="?", const=3, default=0,
+                       help="time N builds of both FMUs from a warm cache (default 3)")
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(func=cmd_bench)
 

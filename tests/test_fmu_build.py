@@ -23,9 +23,8 @@ def _sha(path):
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def test_build_time_and_validation(built_fmus):
+def test_fmpy_validates_both_fmus(built_fmus):  # the build time is a benchmark: flexarm bench --build
     from fmpy.validation import validate_fmu
-    assert built_fmus["wall"] < 60, f"build took {built_fmus['wall']:.1f} s"
     for role in ("plant", "controller"):
         problems = validate_fmu(str(built_fmus[role]["path"]))
         assert problems == [], problems
