@@ -285,14 +285,16 @@ def plot_summary(rows: list[dict], path) -> str:
     bad = [r for r in rows if r.get("status") != "ok"]
     fig, ax = plt.subplots(figsize=(6, 4))
     variants = list(dict.fromkeys(r.get("variant") for r in ok))
+    # a payload sweep (nothing else varies) is a curve; Monte Carlo cases (E, rho vary too) are a scatter
+    scatter = any(r.get(k) != ok[0].get(k) for r in ok for k in ("youngs_modulus", "density")) if ok else False
     for variant in variants:  # one series per controller variant (payload sweeps without one: a single series)
         mine = [r for r in ok if r.get("variant") == variant]
         m = np.array([r.get("payload_mass", r.get("payload_kg", math.nan)) for r in mine], dtype=float)
         order = np.argsort(m)
         tag = f"{variant}: " if variant else ""
         for key, style, label in (("tip_error_max_m", "o-", "max"), ("tip_error_rms_m", "s--", "RMS")):
-            ax.plot(m[order], 1e3 * np.array([r[key] for r in mine])[order], style, ms=3,
-                    label=f"{tag}tip error {label}")
+            ax.plot(m[order], 1e3 * np.array([r[key] for r in mine])[order], style[0] if scatter else style,
+                    ms=3, alpha=0.7 if scatter else 1.0, label=f"{tag}tip error {label}")
     if len(variants) > 1:
         ax.set_yscale("log")
     if bad:
