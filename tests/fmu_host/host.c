@@ -105,7 +105,7 @@ int main(int argc, char **argv) {
         CHECK(P.step(P.c, t, h, fmi2True));
         CHECK(C.step(C.c, t, h, fmi2True));
         t = t0 + (n + 1) * h;
-        if ((n + 1) % (steps / 4) == 0) {
+        if (steps >= 4 && (n + 1) % (steps / 4) == 0) {  /* 4 progress lines (none for fewer steps) */
             CHECK(P.getR(P.c, p_q, 6, y)); CHECK(P.getR(P.c, p_tip, 2, tip));
             printf("t=%.3f q=[%.5f %.5f %.5f] tau=[%.4f %.4f %.4f] tip=(%.4f, %.4f)\n", t, y[0], y[1], y[2],
                    tau[0], tau[1], tau[2], tip[0], tip[1]);
