@@ -111,16 +111,11 @@ class RobustController(glue.FlexarmSlave):
             return False
         return True
 
-    def _compute_outputs(self) -> np.ndarray:
-        """[tau, q_ref, tip_ref] at the current time and inputs, computed once per change; NaN where
-        unavailable (the reason is logged once)."""
-        n = self.n_links
-        nan = np.full(n, math.nan)
-        unavailable = PayloadControllerOutputs(nan, nan, np.full(2, math.nan), np.full(1, math.nan))
-        if not self._ready():
-            return self.pack(unavailable)
-        p = self.parameters
+    def _built_controller(self) -> PayloadController | None:
+        """The PayloadController of the current parameters (built when first needed, resumed from a restored
+        estimator state); None if the parameters do not fit the baked family (logged once)."""
         if self._controller is None:
+            p = self.parameters
             settings = ControllerSettings(Kp=p["Kp"], Kv=p["Kv"], feedforward=p["feedforward"],
                                           feedback=p["feedback"], feedforward_lead=p["feedforward_lead"])
             try:
@@ -129,9 +124,20 @@ class RobustController(glue.FlexarmSlave):
                                                      estimation=p["payload_estimation"])
             except ValueError as exc:
                 self._error_once(f"outputs unavailable: {exc}")
-                return self.pack(unavailable)
+                return None
             if self._estimator_state is not None:
                 self._controller.set_state(self._estimator_state)
+        return self._controller
+
+    def _compute_outputs(self) -> np.ndarray:
+        """[tau, q_ref, tip_ref] at the current time and inputs, computed once per change; NaN where
+        unavailable (the reason is logged once)."""
+        n = self.n_links
+        nan = np.full(n, math.nan)
+        unavailable = PayloadControllerOutputs(nan, nan, np.full(2, math.nan), np.full(1, math.nan))
+        if not self._ready() or self._built_controller() is None:
+            return self.pack(unavailable)
+        p = self.parameters
         t = self._time + p["time_offset"]
         if all(map(math.isfinite, self._inputs.tolist())):
             try:
@@ -227,7 +233,7 @@ class RobustController(glue.FlexarmSlave):
         if self._tau_read is None:  # not read at this point: the plant holds what it would have read
             self._tau_read = self._output_array()[:self.n_links].copy()
         self._held_tau, self._last_step, self._tau_read = self._tau_read, float(step_size), None
-        if self._controller is None:
+        if self._built_controller() is None:
             return self.rep.error("doStep refused: the controller could not be set up (see the log)")
         self._time = float(current_time) + float(step_size)
         self._outputs = None
