@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 from pathlib import Path
 
@@ -252,9 +253,10 @@ def run_regression(plant_fmu, controller_fmu, reference_dir=REFERENCE_DIR, updat
     on the FMUs in every scenario (after the scenario's payload, so ``plant.payload_mass`` overrides it).
     Returns {"passed", "scenarios": [per-scenario dicts], "settings", "text"}.
 
-    ``isolate``: run the co-simulations in one fresh (spawned) process, so this process never loads the
-    FMUs (pythonfmu FMUs built without the project's shim have corrupted the heap at exit after several
-    runs: "corrupted double-linked list", seen once in the stand-in tests)."""
+    ``isolate``: run the co-simulations in fresh (spawned) processes, one scenario per task on as many
+    processes as there are cores, so this process never loads the FMUs (pythonfmu FMUs built without the
+    project's shim have corrupted the heap at exit after several runs: "corrupted double-linked list", seen
+    once in the stand-in tests)."""
     reference_dir = Path(reference_dir)
     scenarios = list(scenarios or SCENARIOS)
     settings = {c: dict(v) for c, v in (settings or {}).items() if v}
@@ -262,9 +264,11 @@ def run_regression(plant_fmu, controller_fmu, reference_dir=REFERENCE_DIR, updat
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
-            runs = pool.submit(_run_scenarios, plant_fmu, controller_fmu, scenarios, stop_time, step,
-                               settings).result()
+        workers = max(1, min(len(scenarios), os.cpu_count() or 1))
+        with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            tasks = [pool.submit(_run_scenarios, plant_fmu, controller_fmu, [s], stop_time, step, settings)
+                     for s in scenarios]
+            runs = [task.result()[0] for task in tasks]
     else:
         runs = _run_scenarios(plant_fmu, controller_fmu, scenarios, stop_time, step, settings)
     entries = []

@@ -2,6 +2,7 @@
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -94,19 +95,25 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
     traj = load_trajectory(H.paper_trajectory_file(), expected_arm=nominal)
     n = len(traj.times) - 1
     t = time.perf_counter()
-    cosim = _libcosim_runs(built_fmus["plant"]["path"], built_fmus["controller"]["path"], n, (0.0, 5.0),
-                           t0=traj.t_start)
+    with ThreadPoolExecutor(max_workers=1) as pool:  # libcosim's subprocess runs while the references compute
+        pending = pool.submit(_libcosim_runs, built_fmus["plant"]["path"], built_fmus["controller"]["path"], n,
+                              (0.0, 5.0), t0=traj.t_start)
+        references = {payload: {name: simulate_closed_loop(PAPER_ARM, nominal, traj, ControllerSettings(),
+                                                           payload=payload, coupling=coupling,
+                                                           compensate_delay=compensate)
+                                for name, coupling, compensate in (("compensated", "jacobi", True),
+                                                                   ("jacobi", "jacobi", False),
+                                                                   ("gauss-seidel", "gauss-seidel", False))}
+                      for payload in (0.0, 5.0)}
+        cosim = pending.result()
     wall = time.perf_counter() - t
-    lines = [f"libcosim: 2 runs of {n} steps in {wall:.1f} s (subprocess incl. start-up)"]
+    lines = [f"libcosim: 2 runs of {n} steps and the in-process references in {wall:.1f} s"]
     for payload, run in cosim.items():
         assert run["ok"]
         tip = np.stack([run["tip_x"], run["tip_y"]], axis=1)
         m = len(tip)  # libcosim's time series drops the last sample
         assert m >= n - 1
-        loops = {name: simulate_closed_loop(PAPER_ARM, nominal, traj, ControllerSettings(), payload=payload,
-                                            coupling=coupling, compensate_delay=compensate)
-                 for name, coupling, compensate in (("compensated", "jacobi", True), ("jacobi", "jacobi", False),
-                                                    ("gauss-seidel", "gauss-seidel", False))}
+        loops = references[payload]
         cosim_max, cosim_rms = _max_rms(np.linalg.norm(tip - loops["compensated"].tip_desired[:m], axis=1))
         figures = {name: _max_rms(loop.tip_error[:m]) for name, loop in loops.items()}
         lines.append(f"Mp = {payload:g} kg: tip error max / rms: libcosim {cosim_max:.4g} / {cosim_rms:.4g} m, "
