@@ -337,12 +337,8 @@ def save_trajectory(trajectory: Trajectory, path: str | os.PathLike) -> None:
         raise
 
 
-def load_trajectory(path: str | os.PathLike, expected_arm: ArmParameters | None = None) -> Trajectory:
-    """Read and validate a trajectory file; raise :class:`TrajectoryFileError` on any problem.
-
-    With ``expected_arm``, the file must have been computed for exactly those parameters (the caller's
-    nominal model); otherwise the error lists every differing parameter with both values.
-    """
+def _read_npz(path) -> dict:
+    """The arrays of the .npz file at ``path`` (no pickles); TrajectoryFileError if it is not one."""
     if not os.path.isfile(path):
         raise TrajectoryFileError("file not found" if not os.path.exists(path) else "not a regular file", path)
     try:
@@ -353,16 +349,30 @@ def load_trajectory(path: str | os.PathLike, expected_arm: ArmParameters | None 
             entries = {name: archive[name] for name in archive.files}
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise TrajectoryFileError(f"not a valid .npz archive (corrupted or another format): {exc}", path) from None
-    missing = _missing(entries, ARRAY_FIELDS + ("metadata",))
-    if missing:
-        raise TrajectoryFileError(f"missing field(s): {', '.join(missing)}", path)
-    raw = entries.pop("metadata")
+    return entries
+
+
+def _read_metadata(raw: np.ndarray, path) -> dict:
+    """The JSON metadata entry (UTF-8 bytes stored as uint8)."""
     try:
         if raw.dtype != np.uint8 or raw.ndim != 1:
             raise ValueError(f"entry has dtype {raw.dtype} and shape {raw.shape}, expected UTF-8 bytes (uint8)")
-        metadata = json.loads(raw.tobytes().decode("utf-8"))
+        return json.loads(raw.tobytes().decode("utf-8"))
     except (ValueError, UnicodeDecodeError) as exc:
         raise TrajectoryFileError(f"metadata is not a UTF-8 JSON string: {exc}", path) from None
+
+
+def load_trajectory(path: str | os.PathLike, expected_arm: ArmParameters | None = None) -> Trajectory:
+    """Read and validate a trajectory file; raise :class:`TrajectoryFileError` on any problem.
+
+    With ``expected_arm``, the file must have been computed for exactly those parameters (the caller's
+    nominal model); otherwise the error lists every differing parameter with both values.
+    """
+    entries = _read_npz(path)
+    missing = _missing(entries, ARRAY_FIELDS + ("metadata",))
+    if missing:
+        raise TrajectoryFileError(f"missing field(s): {', '.join(missing)}", path)
+    metadata = _read_metadata(entries.pop("metadata"), path)
     trajectory = Trajectory(metadata=metadata, **{name: entries[name] for name in ARRAY_FIELDS})
     try:
         trajectory.validate()
@@ -463,23 +473,11 @@ def load_family(path: str | os.PathLike, expected_arm: ArmParameters | None = No
 
     With ``expected_arm``, the members must be for exactly that arm but for the payload (its payload_mass is
     ignored). Every problem raises one :class:`TrajectoryFileError` naming the file."""
-    if not os.path.isfile(path):
-        raise TrajectoryFileError("file not found" if not os.path.exists(path) else "not a regular file", path)
-    try:
-        archive = np.load(path, allow_pickle=False)
-        if not isinstance(archive, np.lib.npyio.NpzFile):
-            raise ValueError(f"it holds a single {type(archive).__name__}")
-        with archive:
-            entries = {name: archive[name] for name in archive.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
-        raise TrajectoryFileError(f"not a valid .npz archive (corrupted or another format): {exc}", path) from None
+    entries = _read_npz(path)
     missing = _missing(entries, ARRAY_FIELDS + ("payloads_kg", "metadata"))
     if missing:
         raise TrajectoryFileError(f"missing field(s) of a payload family: {', '.join(missing)}", path)
-    try:
-        metadata = json.loads(entries.pop("metadata").tobytes().decode("utf-8"))
-    except (ValueError, UnicodeDecodeError) as exc:
-        raise TrajectoryFileError(f"metadata is not a UTF-8 JSON string: {exc}", path) from None
+    metadata = _read_metadata(entries.pop("metadata"), path)
     if not isinstance(metadata, dict) or metadata.get("kind") != FAMILY_KIND:
         raise TrajectoryFileError(f"not a payload family (metadata kind must be {FAMILY_KIND!r})", path)
     version = metadata.get("format_version")
