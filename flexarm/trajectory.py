@@ -325,10 +325,16 @@ def save_trajectory(trajectory: Trajectory, path: str | os.PathLike) -> None:
     except TrajectoryFileError as exc:
         raise TrajectoryFileError(f"not written: {exc.problem}", path) from None
     metadata = np.frombuffer(_metadata_json(trajectory.metadata).encode("utf-8"), dtype=np.uint8)
+    _write_npz_atomically(path, metadata=metadata, **{name: getattr(trajectory, name) for name in ARRAY_FIELDS})
+
+
+def _write_npz_atomically(path: Path, **arrays) -> None:
+    """Compressed .npz at ``path``, written to a temporary file beside it and renamed: a reader never sees a
+    partial file."""
     temp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
     try:
         with open(temp, "xb") as f:
-            np.savez_compressed(f, metadata=metadata, **{name: getattr(trajectory, name) for name in ARRAY_FIELDS})
+            np.savez_compressed(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
         os.replace(temp, path)
@@ -456,16 +462,7 @@ def save_family(members, path: str | os.PathLike) -> None:
     arrays["times"] = members[0].times
     arrays["payloads_kg"] = np.array([tr.arm.payload_mass for tr in members], float)
     arrays["metadata"] = np.frombuffer(_metadata_json(metadata).encode("utf-8"), dtype=np.uint8)
-    temp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
-    try:
-        with open(temp, "xb") as f:
-            np.savez_compressed(f, **arrays)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(temp, path)
-    except BaseException:
-        temp.unlink(missing_ok=True)
-        raise
+    _write_npz_atomically(path, **arrays)
 
 
 def load_family(path: str | os.PathLike, expected_arm: ArmParameters | None = None) -> list[Trajectory]:
