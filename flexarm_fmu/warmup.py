@@ -4,8 +4,10 @@
 
 loads the staged FMU the way pythonfmu does (``RESOURCES_DIR`` on ``sys.path``, its entry module imported
 by name), instantiates its slave and runs what a co-simulation
-runs: set up, initialise, a few steps with inputs set and outputs read. Every kernel the FMU calls is then
-compiled and cached next to the vendored sources, from where the build ships it (numba's cache is keyed by
+runs: set up, initialise, a few steps with inputs set before outputs are read (Gauss-Seidel), then one with
+outputs read first (Jacobi: the controller then predicts the joint state, ``flexarm.prediction``, whose
+integrator kernels would otherwise be compiled at a Jacobi master's first step, ~30 s). Every kernel the FMU
+calls is then compiled and cached next to the vendored sources, from where the build ships it (numba's cache is keyed by
 the module's unique name and the sources' mtime, which the build fixes and the FMU pins again at start-up).
 """
 
@@ -34,9 +36,13 @@ def warm(resources: str, entry_module: str) -> float:
     slave.setup_experiment(config["start_time"], config["stop_time"], None)
     slave.enter_initialization_mode()
     slave.exit_initialization_mode()
-    for k in range(3):
+    for k in range(4):
+        jacobi = k == 3
+        if jacobi:
+            values = slave.get_real(outputs)
         slave.set_real([vrs[v.name] for v in inputs], [_input_value(v, k, config) for v in inputs])
-        values = slave.get_real(outputs)
+        if not jacobi:
+            values = slave.get_real(outputs)
         if not slave.do_step(config["start_time"] + k * h, h):
             raise RuntimeError(f"warm-up step {k} of {config['slave_class']} failed: {slave.log_queue}")
     if not all(abs(v) < float("inf") for v in values):

@@ -23,6 +23,13 @@ def built_fmus(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def fmi3_fmus(built_fmus, tmp_path_factory):
+    """The FMI 3.0 versions of both FMUs, built once per session after the FMI 2.0 build, whose compiled kernels
+    they reuse (same cache)."""
+    return fmuhelp.build(tmp_path_factory.mktemp("fmi3"), fmi=3)
+
+
+@pytest.fixture(scope="session")
 def loop_fmus(built_fmus):
     """(plant FMU, controller FMU, "real"): the session build, never a stale dist/."""
     return str(built_fmus["plant"]["path"]), str(built_fmus["controller"]["path"]), "real"

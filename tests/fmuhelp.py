@@ -18,7 +18,7 @@ from flexarm.params import PAPER_ARM
 from flexarm.reference import CircleTrajectory
 from flexarm_fmu import interface
 from harness.build import build_fmus
-from harness.build.shim import SHIM_SOURCES  # the FMI 2.0 headers
+from harness.build.shim import SHIM_SOURCES  # the FMI 2.0 and 3.0 headers
 from harness.build.trajectories import stage1_trajectory
 from harness.master import fmi_log  # the one process-wide logger: fmpy keeps only the last
 
@@ -136,15 +136,17 @@ def copy_unzipped(fmu, dest: Path) -> Path:
     return dest
 
 
-HOST_SOURCE = Path(__file__).parent / "fmu_host" / "host.c"
+HOST_SOURCES = {2: Path(__file__).parent / "fmu_host" / "host.c", 3: Path(__file__).parent / "fmu_host" / "host3.c"}
 
 
-def compile_c_host(dest: Path) -> Path:
-    """The plain C host tests/fmu_host/host.c compiled to ``dest`` (the test is skipped without gcc)."""
+def compile_c_host(dest: Path, fmi: int = 2) -> Path:
+    """The plain C host for FMI version ``fmi`` (tests/fmu_host/host.c, host3.c) compiled to ``dest`` (the test
+    is skipped without gcc)."""
     import pytest
 
     gcc = shutil.which("gcc")
     if gcc is None:
-        pytest.skip("gcc not found: cannot compile the C host tests/fmu_host/host.c")
-    subprocess.run([gcc, "-O2", "-Wall", "-o", str(dest), str(HOST_SOURCE), "-ldl", f"-I{SHIM_SOURCES}"], check=True)
+        pytest.skip(f"gcc not found: cannot compile the C host {HOST_SOURCES[fmi]}")
+    subprocess.run([gcc, "-O2", "-Wall", "-o", str(dest), str(HOST_SOURCES[fmi]), "-ldl", f"-I{SHIM_SOURCES}"],
+                   check=True)
     return dest

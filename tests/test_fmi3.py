@@ -13,12 +13,6 @@ STOP = -0.5 + 1.5  # first 1.5 s of the window
 MESSAGES = []
 
 
-@pytest.fixture(scope="module")
-def fmi3_fmus(built_fmus, tmp_path_factory):
-    """Built after the session's FMI 2.0 build, whose compiled kernels they reuse (same cache)."""
-    return H.build(tmp_path_factory.mktemp("fmi3"), fmi=3)
-
-
 def _slave(fmu, name):
     from fmpy import extract, read_model_description
     from fmpy.fmi3 import FMU3Slave
@@ -102,15 +96,18 @@ def test_fmi3_state_get_set_and_serialize(fmi3_fmus):
 
 
 def test_fmi3_bad_input(fmi3_fmus):
-    """A refused parameter is logged with its name and value (pythonfmu3 0.3.4 gives setters no status of
-    their own: fmi3SetFloat64 returns OK) and the next doStep returns fmi3Error; a NaN torque makes the
-    plant's doStep return fmi3Error naming it."""
+    """A refused parameter is logged with its name and value and fmi3SetFloat64 returns fmi3Error (pythonfmu3
+    0.3.4 gives setters no status of their own: the shim returns the worst status logged during the call),
+    and the next doStep returns fmi3Error too (the rejected value is remembered until a valid one is set);
+    a NaN torque makes the plant's doStep return fmi3Error naming it."""
     from fmpy.fmi1 import FMICallException
     C, cv = _slave(fmi3_fmus["controller"]["path"], "c3-bad")
     C.enterInitializationMode(startTime=-0.5)
     C.exitInitializationMode()
     mark = len(MESSAGES)
-    C.setFloat64([cv["Kp"]], [-5.0])
+    with pytest.raises(FMICallException) as refused:
+        C.setFloat64([cv["Kp"]], [-5.0])
+    assert refused.value.status == 3
     assert any(status == 3 and "Kp = -5.0" in m and "rejected" in m for status, m in MESSAGES[mark:]), MESSAGES[mark:]
     with pytest.raises(FMICallException) as refused:
         C.doStep(-0.5, 1e-3)

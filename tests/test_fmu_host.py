@@ -11,23 +11,58 @@ import fmuhelp as H
 from flexarm_fmu import interface
 
 N_HOST = 1000  # 1 s of closed loop at 1 ms
+BAD_INPUT = ("null-instance", "null-array", "nvalues", "unknown-state", "freed-state", "float32", "dostep-null")
 
 
-def test_c_host_closed_loop(built_fmus, tmp_path):
-    exe = H.compile_c_host(tmp_path / "host")
-    plant = H.copy_unzipped(built_fmus["plant"]["path"], tmp_path / "plant")
-    ctrl = H.copy_unzipped(built_fmus["controller"]["path"], tmp_path / "ctrl")
+@pytest.fixture(scope="module")
+def fmpy_final(built_fmus):
+    """Final q and tip of the fmpy Gauss-Seidel loop (FMI 2.0 FMUs) over the C hosts' N_HOST steps from -0.5 s."""
+    r = H.closed_loop(built_fmus["plant"]["path"], built_fmus["controller"]["path"], N_HOST)
+    return np.array(list(r["q"][-1, :3]) + list(r["tip"][-1]))
+
+
+def _run_c_host(exe, plant, ctrl, *extra):
+    """The C host in an empty environment (no Python, no LD_PRELOAD): (completed process, wall s, FINAL values)."""
     t = time.perf_counter()
     run = subprocess.run(["env", "-i", "PATH=/usr/bin:/bin", str(exe), str(plant), str(ctrl), str(N_HOST), "0.001",
-                          "-0.5"], capture_output=True, text=True, timeout=120)
+                          "-0.5", *extra], capture_output=True, text=True, timeout=120)
     wall = time.perf_counter() - t
     assert run.returncode == 0, run.stdout + run.stderr
     assert f"OK {N_HOST} steps" in run.stdout
-    final = [float(v) for v in run.stdout.split("FINAL")[1].split()[:5]]
-    r = H.closed_loop(built_fmus["plant"]["path"], built_fmus["controller"]["path"], N_HOST)
-    expected = list(r["q"][-1, :3]) + list(r["tip"][-1])
+    return run, wall, np.array([float(v) for v in run.stdout.split("FINAL")[1].split()[:5]])
+
+
+def test_c_host_closed_loop(built_fmus, fmpy_final, tmp_path):
+    exe = H.compile_c_host(tmp_path / "host")
+    plant = H.copy_unzipped(built_fmus["plant"]["path"], tmp_path / "plant")
+    ctrl = H.copy_unzipped(built_fmus["controller"]["path"], tmp_path / "ctrl")
+    run, wall, final = _run_c_host(exe, plant, ctrl)
     print(f"\nC host (env -i): {N_HOST} steps in {wall:.2f} s (process incl. start-up); final {final}")
-    assert np.abs(np.array(final) - np.array(expected)).max() < 1e-12, (final, expected)
+    assert np.abs(final - fmpy_final).max() < 1e-12, (final, fmpy_final)
+
+
+def test_c_host_fmi3_closed_loop_and_bad_input(fmi3_fmus, fmpy_final, tmp_path):
+    """The FMI 3.0 FMUs in the C host tests/fmu_host/host3.c: their binaries/x86_64-linux/<id>.so is the libpython
+    shim (flexarm_fmu/shim/fmu_shim3.c), so a host without Python loads them; the Gauss-Seidel loop equals the
+    fmpy FMI 2.0 loop (measured: bit-identical; bound 1e-12 as for FMI 2.0) and the process exits 0 (the shim
+    orders pythonfmu3's teardown; 20 of 20 runs by hand). Then bad input through the C API to the plant. With
+    pythonfmu3's own binary (libpython preloaded, checked by hand) a NULL instance, a NULL array, an unknown
+    and a freed FMU state and NULL fmi3DoStep outputs each segfault the host, fmi3GetFloat32 (not implemented)
+    aborts it (C++ exception through the C API), and nValues = 8 for 6 value references returns fmi3OK with
+    two values that do not exist. Through the shim each returns fmi3Error (3), logged with the function named
+    (but for the NULL instance: no logger to reach), and the next step succeeds."""
+    exe = H.compile_c_host(tmp_path / "host3", fmi=3)
+    plant = H.copy_unzipped(fmi3_fmus["plant"]["path"], tmp_path / "plant3")
+    ctrl = H.copy_unzipped(fmi3_fmus["controller"]["path"], tmp_path / "ctrl3")
+    run, wall, final = _run_c_host(exe, plant, ctrl, "--bad")
+    print(f"\nFMI 3.0 C host (env -i): {N_HOST} steps + bad input in {wall:.2f} s (process incl. start-up)")
+    assert np.abs(final - fmpy_final).max() < 1e-12, (final, fmpy_final)
+    statuses = dict(line.split()[1:] for line in run.stdout.splitlines() if line.startswith("BAD "))
+    assert statuses == {case: "status=3" for case in BAD_INPUT}, run.stdout
+    assert "AFTER status=0" in run.stdout, run.stdout
+    for function in ("fmi3GetFloat64", "fmi3SetFMUState", "fmi3GetFloat32", "fmi3DoStep"):
+        assert any(line.startswith("  [log plant status=3 logStatusError] " + function)
+                   for line in run.stdout.splitlines()), (function, run.stdout)
 
 
 def _libcosim_runs(plant, ctrl, n_steps, payloads, t0=-0.5):

@@ -35,7 +35,7 @@ from . import fmi3, numba_cache
 from .archive import content_guid, read_zip, write_zip
 from .documentation import documentation
 from .model_description import PLACEHOLDER_GUID, complete
-from .shim import compile_shim
+from .shim import install_shim
 from .sources import LIBRARY, library_version, package_dirs
 from .staging import stage
 from .trajectories import DEFAULT_PAYLOADS, payload_family, stage1_trajectory
@@ -125,7 +125,7 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
             files += fmi3.prepare(staging, staged, dirs, cache_dir)
             files = [f for f in files if f.exists()]  # the FMI 2.0 package directory was renamed
             with _importing_from(staging, staged):
-                built = fmi3.package(role, staging, staged, files, Path(tmp), out_dir, n_links, built_from)
+                built = fmi3.package(role, staging, staged, files, Path(tmp), out_dir, n_links, built_from, shim)
             return {**built, "seconds": time.perf_counter() - start, "warm_seconds": 0.0}
         warm_seconds = numba_cache.warm(staging, staged, cache_dir)
         with _importing_from(staging, staged):
@@ -136,15 +136,10 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         entries = read_zip(fmu)
         identifier = COMPONENTS[role].model_identifier
         md = complete(entries["modelDescription.xml"], role, n_links)
-        entries["documentation/index.html"] = documentation(md, role, n_links, built_from)
+        shimmed = shim and install_shim(entries, identifier, "linux64", 2, Path(tmp))
+        entries["documentation/index.html"] = documentation(md, role, n_links, built_from, shimmed)
         for f in numba_cache.compiled(staging, staged):
             entries[f"resources/{staged['library']}/__pycache__/{f.name}"] = f.read_bytes()
-        if shim:
-            binary = compile_shim(Path(tmp) / "shim.so")
-            if binary is not None:
-                so = f"binaries/linux64/{identifier}.so"
-                entries[f"binaries/linux64/{identifier}.pythonfmu.so"] = entries.pop(so)
-                entries[so] = binary.read_bytes()
         for name in [n for n in entries if n.startswith("binaries/") and n.split("/")[1] not in PLATFORMS]:
             del entries[name]
         # the numba caches are derived data (LLVM output is not byte-stable): left out of the GUID

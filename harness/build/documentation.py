@@ -25,15 +25,20 @@ PLATFORMS = ("<p>Platforms: Linux x86-64 only (<code>binaries/linux64</code>), t
 
 FMI3_REQUIREMENTS = ("FMI 3.0 co-simulation, built with pythonfmu3 0.3.4 around the same slave as the FMI 2.0 FMU; "
                      "arrays are scalar variables (q[1], q[2], ...) as in FMI 2.0. Platforms: Linux x86-64 only "
-                     "(binaries/x86_64-linux), tested in Python hosts (fmpy); its binary has no libpython shim, so a "
-                     "non-Python host must load libpython with global symbols first (e.g. LD_PRELOAD); on Windows "
-                     "or macOS use a Linux environment (WSL 2, a container or a virtual machine).</p>\n")
+                     "(binaries/x86_64-linux), the one platform the project's tests run it on (fmpy and a C host); "
+                     "on Windows or macOS use a Linux environment (WSL 2, a container or a virtual machine).</p>\n")
+SHIM = {True: ("<p>The binary is a shim that loads libpython (with global symbols, as numpy's extension modules "
+               "need) and starts the interpreter for non-Python hosts, then the wrapper's real binary "
+               "(&lt;id&gt;.pythonfmu.so beside it); no LD_PRELOAD or environment variables are needed.</p>\n"),
+        False: ("<p>Built without the libpython shim (no gcc at build time): a non-Python host must load libpython "
+                "with global symbols first (e.g. LD_PRELOAD).</p>\n")}
 
 PAPER_REFERENCE = ("Stable-inversion robust control of planar flexible-link manipulators: stage 1 (stable "
                    "inversion, Eqs. 1-7) and stage 2 (robust law Eq. 8, gains Eq. 30); arm of Table 1.")
 
 
-def documentation(md: bytes, role: str, n_links: int, built_from: str) -> bytes:
+def documentation(md: bytes, role: str, n_links: int, built_from: str, shimmed: bool) -> bytes:
+    """The page of an FMU with model description ``md``; ``shimmed``: its binary is the libpython shim."""
     root = ET.fromstring(md)
     name = root.find("CoSimulation").get("modelIdentifier")
     fmi3 = root.get("fmiVersion") == "3.0"  # FMI 3.0 keeps the start on the variable element itself
@@ -51,6 +56,5 @@ def documentation(md: bytes, role: str, n_links: int, built_from: str) -> bytes:
             f"<th>start</th><th>description</th></tr>\n{rows}\n</table>\n"
             "<p>Requirements: the Python interpreter the FMU was built with (libpython, numpy, scipy, numba; "
             "see resources/requirements.txt and resources/site_dirs.txt). "
-            + (FMI3_REQUIREMENTS if fmi3 else "Built with pythonfmu 0.7.0; the linux64 binary is a shim that loads "
-               "libpython for non-Python hosts.</p>\n" + PLATFORMS) +
+            + (FMI3_REQUIREMENTS if fmi3 else "Built with pythonfmu 0.7.0.</p>\n" + PLATFORMS) + SHIM[shimmed] +
             "</body></html>\n").encode()

@@ -8,7 +8,9 @@ Per FMU, after ``staging`` laid out the same vendored packages as for FMI 2.0:
 2. the numba kernels are those the FMI 2.0 build of the same sources compiled (same vendored library name);
 3. pythonfmu3's build, then the model description completed like the FMI 2.0 one (units and their
    UnitDefinitions, ModelStructure with the outputs' dependencies as value references, InitialUnknowns),
-   binaries only for ``PLATFORMS_FMI3`` and the instantiation token derived from the content.
+   binaries only for ``PLATFORMS_FMI3``, the libpython shim (``flexarm_fmu/shim/fmu_shim3.c``) as
+   ``binaries/x86_64-linux/<id>.so`` with pythonfmu3's binary renamed ``<id>.pythonfmu.so`` (as FMI 2.0 does)
+   and the instantiation token derived from the content.
 
 Arrays stay scalar variables (``q[1]``, ``q[2]``, ...), exactly as in FMI 2.0, so a model built for one
 version connects to the other by the same names.
@@ -28,9 +30,11 @@ from flexarm_fmu.runtime import BUILD_CONFIG, FIXED_MTIME
 from .archive import content_guid, read_zip, write_zip
 from .documentation import documentation
 from .model_description import declare_units, in_schema_order
+from .shim import install_shim
 from .sources import FMU_PACKAGE
 
-PLATFORMS_FMI3 = ("x86_64-linux",)  # the platform a test runs them on; pythonfmu3 also ships x86_64-windows
+# the platform tests run them on (fmpy, the C host); pythonfmu3 also ships x86_64-windows, without the shim
+PLATFORMS_FMI3 = ("x86_64-linux",)
 PLACEHOLDER_TOKEN = "{00000000-0000-0000-0000-000000000000}"
 SCHEMA_ORDER = ["CoSimulation", "ModelExchange", "UnitDefinitions", "TypeDefinitions", "LogCategories",
                 "DefaultExperiment", "ModelVariables", "ModelStructure"]
@@ -65,8 +69,9 @@ def prepare(staging: Path, staged: dict, dirs: dict, cache_dir: Path) -> list[Pa
 
 
 def package(role: str, staging: Path, staged: dict, files: list, tmp: Path, out_dir: Path, n_links: int,
-            built_from: str) -> dict:
-    """pythonfmu3's build of the prepared resources and the finished FMU in ``out_dir`` (step 3)."""
+            built_from: str, shim: bool = True) -> dict:
+    """pythonfmu3's build of the prepared resources and the finished FMU in ``out_dir`` (step 3); ``shim``: install
+    the FMI 3.0 libpython shim as the binary (``harness.build.shim``; left out without gcc)."""
     from pythonfmu3.builder import FmuBuilder
 
     fmu = FmuBuilder.build_FMU(staged["script"], dest=tmp / "out3", project_files=files,
@@ -75,7 +80,9 @@ def package(role: str, staging: Path, staged: dict, files: list, tmp: Path, out_
     for name in [n for n in entries if n.startswith("binaries/") and n.split("/")[1] not in PLATFORMS_FMI3]:
         del entries[name]
     md = complete(entries["modelDescription.xml"], role, n_links)
-    entries["documentation/index.html"] = documentation(md, role, n_links, built_from)
+    identifier = interface.COMPONENTS[role].model_identifier
+    shimmed = shim and install_shim(entries, identifier, PLATFORMS_FMI3[0], 3, tmp)
+    entries["documentation/index.html"] = documentation(md, role, n_links, built_from, shimmed)
     for f in sorted((staging / staged["library"] / "__pycache__").glob("*.nb[ic]")):
         entries[f"resources/{staged['library']}/__pycache__/{f.name}"] = f.read_bytes()
     entries["modelDescription.xml"] = md

@@ -1,5 +1,7 @@
-"""The libpython shim an FMU ships as ``binaries/linux64/<id>.so`` (``flexarm_fmu/shim/fmu_shim.c``), so that
-non-Python hosts load it: compiled with gcc against the building interpreter's libpython."""
+"""The libpython shim an FMU ships as its binary, so that non-Python hosts load it: FMI 2.0
+``binaries/linux64/<id>.so`` (``flexarm_fmu/shim/fmu_shim.c``), FMI 3.0 ``binaries/x86_64-linux/<id>.so``
+(``fmu_shim3.c``), both around ``shim_python.h``; compiled with gcc against the building interpreter's
+libpython."""
 
 from __future__ import annotations
 
@@ -11,18 +13,32 @@ from pathlib import Path
 
 import flexarm_fmu
 
-SHIM_SOURCES = Path(flexarm_fmu.__file__).parent / "shim"  # fmu_shim.c and the FMI 2.0 headers
+SHIM_SOURCES = Path(flexarm_fmu.__file__).parent / "shim"  # the shims' C sources and the FMI 2.0 and 3.0 headers
+SOURCES = {2: "fmu_shim.c", 3: "fmu_shim3.c"}  # by FMI version
 
 
-def compile_shim(out: Path) -> Path | None:
-    """Compile the shim to ``out``; None if there is no gcc."""
+def compile_shim(out: Path, fmi: int = 2) -> Path | None:
+    """Compile the shim for FMI version ``fmi`` (2 or 3) to ``out``; None if there is no gcc."""
     gcc = shutil.which("gcc")
     if gcc is None:
         return None
     libdir = sysconfig.get_config_var("LIBDIR")
     ldlib = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY")
-    cmd = [gcc, "-shared", "-fPIC", "-O2", "-o", str(out), str(SHIM_SOURCES / "fmu_shim.c"),
+    cmd = [gcc, "-shared", "-fPIC", "-O2", "-o", str(out), str(SHIM_SOURCES / SOURCES[fmi]),
            f'-DLIBPYTHON_PATH="{Path(libdir) / ldlib}"', f'-DLIBPYTHON_SONAME="{ldlib}"',
            f'-DPYTHONHOME_DEFAULT="{sys.base_prefix}"', "-ldl", "-Wl,-z,nodelete", f"-I{SHIM_SOURCES}"]
     subprocess.run(cmd, check=True, capture_output=True)
     return out
+
+
+def install_shim(entries: dict, identifier: str, platform: str, fmi: int, tmp: Path) -> bool:
+    """In an FMU's ``entries``: the wrapper's ``binaries/<platform>/<identifier>.so`` renamed to
+    ``<identifier>.pythonfmu.so`` (where the shim looks for it) and the compiled shim in its place. False, and
+    ``entries`` unchanged, if there is no gcc."""
+    binary = compile_shim(Path(tmp) / f"shim{fmi}.so", fmi)
+    if binary is None:
+        return False
+    so = f"binaries/{platform}/{identifier}.so"
+    entries[f"binaries/{platform}/{identifier}.pythonfmu.so"] = entries.pop(so)
+    entries[so] = binary.read_bytes()
+    return True

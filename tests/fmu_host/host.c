@@ -2,7 +2,7 @@
  * Usage: ./host <plant_unzip_dir> <controller_unzip_dir> [steps=1000] [h=0.001] [t0=0]
  *        ./host --loop <loop_unzip_dir> [steps] [h] [t0]   (one FMU with outputs q[1..3], tip_x, tip_y: stepped)
  * Loads <dir>/binaries/linux64/<modelIdentifier>.so with dlopen(RTLD_NOW|RTLD_LOCAL).
- * build: gcc -O2 -Wall -o host host.c -ldl -I../shim
+ * build: gcc -O2 -Wall -o host host.c -ldl -I../../flexarm_fmu/shim
  */
 #include <dlfcn.h>
 #include <stdarg.h>
@@ -10,6 +10,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include "fmi2Functions.h"
+#include "md.h"
 
 typedef struct {
     void *lib;
@@ -27,26 +28,13 @@ static void logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Status st,
 }
 static const fmi2CallbackFunctions CB = {logger, calloc, free, NULL, NULL};
 
-static int attr(const char *md, const char *key, char *out, size_t n) { /* first key="value" */
-    char pat[128]; snprintf(pat, sizeof pat, "%s=\"", key);
-    const char *p = strstr(md, pat); if (!p) return -1;
-    p += strlen(pat); const char *e = strchr(p, '"'); if (!e || (size_t)(e - p) >= n) return -1;
-    memcpy(out, p, e - p); out[e - p] = 0; return 0;
-}
-static fmi2ValueReference vr_of(const Fmu *f, const char *name) {
-    char pat[128]; snprintf(pat, sizeof pat, "name=\"%s\"", name);
-    const char *p = strstr(f->md, pat); char buf[32];
-    if (!p || attr(p, "valueReference", buf, sizeof buf)) { fprintf(stderr, "no variable %s\n", name); exit(2); }
-    return (fmi2ValueReference)strtoul(buf, NULL, 10);
-}
+static fmi2ValueReference vr_of(const Fmu *f, const char *name) { return vr_in(f->md, name); }
 #define CHECK(call) do { fmi2Status s_ = (call); if (s_ > fmi2Warning) { \
     fprintf(stderr, "FAILED %s -> status %d\n", #call, s_); exit(3); } } while (0)
 
 static void load(Fmu *f, const char *dir, const char *name) {
     char path[4096], id[256], guid[128];
-    snprintf(path, sizeof path, "%s/modelDescription.xml", dir);
-    FILE *fp = fopen(path, "r"); if (!fp) { perror(path); exit(1); }
-    size_t n = fread(f->md, 1, sizeof f->md - 1, fp); f->md[n] = 0; fclose(fp);
+    read_md(dir, f->md, sizeof f->md);
     if (attr(f->md, "modelIdentifier", id, sizeof id) || attr(f->md, "guid", guid, sizeof guid)) exit(1);
     snprintf(path, sizeof path, "%s/binaries/linux64/%s.so", dir, id);
     f->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);

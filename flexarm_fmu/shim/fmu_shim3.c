@@ -1,0 +1,384 @@
+/* fmu_shim3.c - drop-in binaries/x86_64-linux/<id>.so for pythonfmu3 0.3.4 FMUs (FMI 3.0 co-simulation).
+ *
+ * Loading libpython and pythonfmu3's real binary <id>.pythonfmu.so, starting and finalising Python and the
+ * order of teardown at process exit: shim_python.h (shared with the FMI 2.0 shim, fmu_shim.c; pythonfmu3 keeps
+ * pythonfmu's static shared_ptr<PyState> and its onLibraryUnload, and exports finalizePythonInterpreter too).
+ * This file exports every fmi3* function the wrapper exports and
+ *   1. forwards the co-simulation API (instantiation, initialisation, get/set of the value types the wrapper
+ *      implements, doStep, terminate, reset, FMU state), wrapping the instance: the shim's own logMessage
+ *      records the worst status the slave logged during a call (Fmi3Slave.log(msg, Fmi3Status.error)), and
+ *      the call returns max(real status, worst logged status). pythonfmu3 gives setters no status of their
+ *      own, so this is what lets a rejected parameter return fmi3Error from fmi3SetFloat64 itself.
+ *   2. answers fmi3Error with a log line, without calling the wrapper, where the wrapper would take the host
+ *      or the instance down: its unimplemented functions throw a C++ exception through the C API
+ *      (std::logic_error "... not implemented": std::terminate, the host aborts) - Float32, (U)Int8, (U)Int16,
+ *      UInt32, Binary and Clock values, clock intervals and shifts, variable dependencies, adjoint derivatives,
+ *      fmi3EvaluateDiscreteStates, fmi3ActivateModelPartition, fmi3InstantiateScheduledExecution - and the
+ *      Model Exchange and event-mode functions call slave methods a co-simulation slave does not have
+ *      (AttributeError: fmi3Fatal, the instance is released). These FMUs are co-simulation only, without
+ *      event mode (hasEventMode = false), and have no variables of those types; get/set of such a type with
+ *      no value references is fmi3OK.
+ *   3. after an fmi3Fatal, refuses further calls and skips the real fmi3FreeInstance: pythonfmu3 has already
+ *      released the Python objects (cleanPyObject) and would release them again.
+ *   4. checks what pythonfmu3 would dereference blindly: a NULL instance, NULL arrays with n > 0, nValues
+ *      other than nValueReferences (every variable is a scalar; the wrapper writes nValues results from a
+ *      list of nValueReferences), NULL instance name, token or resource path (fmi3InstantiateCoSimulation
+ *      returns NULL), NULL output pointers of fmi3DoStep (which sets eventHandlingNeeded and earlyReturn to
+ *      false: the wrapper leaves them unset), and the FMU state handles as the FMI 2.0 shim does: it keeps the
+ *      handles this instance created (fmi3GetFMUState, fmi3DeserializeFMUState) and refuses any other (NULL,
+ *      freed, another instance's); fmi3FreeFMUState sets the handle to NULL (a NULL handle is ignored,
+ *      FMI 3.0), fmi3FreeInstance frees the handles still held, fmi3SerializeFMUState checks the buffer size,
+ *      and a state object the slave decoded with a `problem` is logged, freed and answered with fmi3Error.
+ *   5. runs the wrapper with logging always on, so that the worst status is seen even when the host switched
+ *      logging off, and forwards to the host's logMessage (which FMI 3.0 allows to be NULL) what it asked for:
+ *      everything with logging on, warnings and worse with logging off (log categories are not filtered).
+ */
+#include "shim_python.h"
+#include "fmi3Functions.h"
+
+typedef struct {
+    fmi3Instance real;
+    fmi3InstanceEnvironment env;       /* the host's, for its logMessage */
+    fmi3LogMessageCallback log;        /* the host's logMessage (may be NULL) */
+    fmi3Status worst;
+    int dead;                          /* a call returned fmi3Fatal: pythonfmu3 already released the Python objects */
+    int logging_on;                    /* the host's fmi3Instantiate / fmi3SetDebugLogging choice */
+    StateSet states;                   /* the FMU state handles this instance created and has not freed */
+} W;
+
+static void shim_logger(fmi3InstanceEnvironment env, fmi3Status st, fmi3String cat, fmi3String msg) {
+    W *w = (W *)env;
+    if (st > w->worst) w->worst = st;
+    if (!w->log || (!w->logging_on && st < fmi3Warning)) return;
+    w->log(w->env, st, cat, msg ? msg : "");
+}
+
+/* an fmi3Error of the shim itself: logged to the host (always) and returned */
+static fmi3Status refuse(W *w, const char *fmt, ...) {
+    char buf[1024];
+    va_list ap; va_start(ap, fmt); vsnprintf(buf, sizeof buf, fmt, ap); va_end(ap);
+    if (w->log) w->log(w->env, fmi3Error, "logStatusError", buf);
+    return fmi3Error;
+}
+
+/* params: full parameter list starting with fmi3Instance c; args: argument list of the real call;
+ * check: statements run before the call (they may return a refusal) */
+#define FWDC(name, params, args, check)                                      \
+    FMI3_Export fmi3Status name params {                                     \
+        static name##TYPE *f = NULL;                                         \
+        if (!f) f = (name##TYPE *)shim_sym(#name);                           \
+        if (!c) return fmi3Error;                                            \
+        if (!f) return fmi3Fatal;                                            \
+        W *w = (W *)c;                                                       \
+        if (w->dead) return fmi3Fatal;                                       \
+        check                                                                \
+        w->worst = fmi3OK;                                                   \
+        fmi3Status r = f args;                                               \
+        if (w->worst > r) r = w->worst;                                      \
+        if (r == fmi3Fatal) w->dead = 1;                                     \
+        return r;                                                            \
+    }
+#define FWD(name, params, args) FWDC(name, params, args, )
+#define R ((W *)c)->real
+
+/* refused without calling the wrapper (item 2); params as for FWDC */
+#define REFUSE(name, params, why)                                            \
+    FMI3_Export fmi3Status name params {                                     \
+        return c ? refuse((W *)c, #name ": " why) : fmi3Error;               \
+    }
+
+/* ---------------------------------------------------------------- values (item 4: array checks) */
+#define CHECK_VALUES(name)                                                                              \
+    if (NULLS(nvr, vr, v)) return refuse(w, #name ": NULL value reference or value array for %zu variables", nvr); \
+    if (nv != nvr) return refuse(w, #name ": nValues = %zu for %zu value references (every variable of this " \
+                                 "FMU is a scalar)", nv, nvr);
+#define FWD_VALUES(T)                                                                                 \
+    FWDC(fmi3Get##T, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3##T v[], size_t nv), \
+         (R, vr, nvr, v, nv), CHECK_VALUES(fmi3Get##T))                                               \
+    FWDC(fmi3Set##T, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3##T v[], size_t nv), \
+         (R, vr, nvr, v, nv), CHECK_VALUES(fmi3Set##T))
+/* a type the FMU has no variables of, and the wrapper does not implement */
+#define NO_VALUES(T)                                                                                  \
+    FMI3_Export fmi3Status fmi3Get##T(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3##T v[], \
+                                      size_t nv) {                                                    \
+        (void)vr; (void)v; (void)nv;                                                                  \
+        if (!c) return fmi3Error;                                                                     \
+        return nvr ? refuse((W *)c, "fmi3Get" #T ": this FMU has no " #T " variables") : fmi3OK;       \
+    }                                                                                                 \
+    FMI3_Export fmi3Status fmi3Set##T(fmi3Instance c, const fmi3ValueReference vr[], size_t nvr,       \
+                                      const fmi3##T v[], size_t nv) {                                 \
+        (void)vr; (void)v; (void)nv;                                                                  \
+        if (!c) return fmi3Error;                                                                     \
+        return nvr ? refuse((W *)c, "fmi3Set" #T ": this FMU has no " #T " variables") : fmi3OK;       \
+    }
+#define VALUE_TYPES_FORWARDED(X) X(Float64) X(Int32) X(Int64) X(UInt64) X(Boolean) X(String)
+#define VALUE_TYPES_NONE(X) X(Float32) X(Int8) X(UInt8) X(Int16) X(UInt16) X(UInt32)
+VALUE_TYPES_FORWARDED(FWD_VALUES)
+VALUE_TYPES_NONE(NO_VALUES)
+
+/* ---------------------------------------------------------------- life cycle */
+FMI3_Export const char *fmi3GetVersion(void) { return fmi3Version; }
+
+FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(
+    fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath, fmi3Boolean visible,
+    fmi3Boolean loggingOn, fmi3Boolean eventModeUsed, fmi3Boolean earlyReturnAllowed,
+    const fmi3ValueReference requiredIntermediateVariables[], size_t nRequiredIntermediateVariables,
+    fmi3InstanceEnvironment instanceEnvironment, fmi3LogMessageCallback logMessage,
+    fmi3IntermediateUpdateCallback intermediateUpdate) {
+    static fmi3InstantiateCoSimulationTYPE *f = NULL;
+    (void)intermediateUpdate;              /* no intermediate variables: never called */
+    if (!instanceName || !instantiationToken || !resourcePath ||
+        NULLS(nRequiredIntermediateVariables, requiredIntermediateVariables, requiredIntermediateVariables)) {
+        if (logMessage)
+            logMessage(instanceEnvironment, fmi3Error, "logStatusError",
+                       "fmi3InstantiateCoSimulation: instanceName, instantiationToken and resourcePath must not be "
+                       "NULL (nor requiredIntermediateVariables with nRequiredIntermediateVariables > 0)");
+        return NULL;
+    }
+    if (!f) f = (fmi3InstantiateCoSimulationTYPE *)shim_sym("fmi3InstantiateCoSimulation");
+    if (!f) {
+        if (logMessage) logMessage(instanceEnvironment, fmi3Fatal, "logStatusFatal", g_err);
+        return NULL;
+    }
+    W *w = calloc(1, sizeof *w);
+    if (!w) return NULL;
+    w->env = instanceEnvironment;
+    w->log = logMessage;
+    w->logging_on = loggingOn;
+    w->real = f(instanceName, instantiationToken, resourcePath, visible, fmi3True, eventModeUsed,
+                earlyReturnAllowed, requiredIntermediateVariables, nRequiredIntermediateVariables, w, shim_logger,
+                NULL);
+    if (!w->real) { free(w); return NULL; }
+    return (fmi3Instance)w;
+}
+
+FMI3_Export fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
+                                                      fmi3String resourcePath, fmi3Boolean visible,
+                                                      fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
+                                                      fmi3LogMessageCallback logMessage) {
+    (void)instanceName; (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
+    if (logMessage)
+        logMessage(env, fmi3Error, "logStatusError",
+                   "fmi3InstantiateModelExchange: this FMU supports co-simulation only");
+    return NULL;
+}
+
+FMI3_Export fmi3Instance fmi3InstantiateScheduledExecution(
+    fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath, fmi3Boolean visible,
+    fmi3Boolean loggingOn, fmi3InstanceEnvironment env, fmi3LogMessageCallback logMessage,
+    fmi3ClockUpdateCallback clockUpdate, fmi3LockPreemptionCallback lockPreemption,
+    fmi3UnlockPreemptionCallback unlockPreemption) {
+    (void)instanceName; (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
+    (void)clockUpdate; (void)lockPreemption; (void)unlockPreemption;
+    if (logMessage)
+        logMessage(env, fmi3Error, "logStatusError",
+                   "fmi3InstantiateScheduledExecution: this FMU supports co-simulation only");
+    return NULL;
+}
+
+FMI3_Export void fmi3FreeInstance(fmi3Instance c) {
+    static fmi3FreeInstanceTYPE *f = NULL;
+    static fmi3FreeFMUStateTYPE *free_state = NULL;
+    if (!f) f = (fmi3FreeInstanceTYPE *)shim_sym("fmi3FreeInstance");
+    if (!free_state) free_state = (fmi3FreeFMUStateTYPE *)shim_sym("fmi3FreeFMUState");
+    if (!c) return;
+    W *w = (W *)c;
+    if (f && !w->dead) {                   /* after a fatal, leak instead (item 3) */
+        for (size_t i = 0; free_state && i < w->states.n; i++) free_state(w->real, &w->states.items[i]);
+        f(w->real);
+    }
+    free(w->states.items);
+    free(c);
+}
+
+FMI3_Export fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_t n, const fmi3String cat[]) {
+    (void)n; (void)cat;
+    if (!c) return fmi3Error;
+    ((W *)c)->logging_on = on;             /* the wrapper keeps logging: see the header, item 5 */
+    return fmi3OK;
+}
+
+FWD(fmi3EnterInitializationMode, (fmi3Instance c, fmi3Boolean td, fmi3Float64 tol, fmi3Float64 t0, fmi3Boolean sd,
+                                  fmi3Float64 t1), (R, td, tol, t0, sd, t1))
+FWD(fmi3ExitInitializationMode, (fmi3Instance c), (R))
+FWD(fmi3EnterConfigurationMode, (fmi3Instance c), (R))
+FWD(fmi3ExitConfigurationMode, (fmi3Instance c), (R))
+FWD(fmi3EnterStepMode, (fmi3Instance c), (R))
+FWD(fmi3Terminate, (fmi3Instance c), (R))
+FWD(fmi3Reset, (fmi3Instance c), (R))
+FWDC(fmi3DoStep, (fmi3Instance c, fmi3Float64 t, fmi3Float64 h, fmi3Boolean nsp, fmi3Boolean *event,
+                  fmi3Boolean *terminate, fmi3Boolean *early, fmi3Float64 *last), (R, t, h, nsp, event, terminate, early, last),
+     if (!event || !terminate || !early || !last)
+         return refuse(w, "fmi3DoStep: eventHandlingNeeded, terminateSimulation, earlyReturn and lastSuccessfulTime "
+                          "must not be NULL");
+     *event = fmi3False; *terminate = fmi3False; *early = fmi3False;)
+/* the wrapper answers these with a logged fmi3Error itself */
+FWD(fmi3GetDirectionalDerivative, (fmi3Instance c, const fmi3ValueReference u[], size_t nu, const fmi3ValueReference k[],
+                                   size_t nk, const fmi3Float64 s[], size_t ns, fmi3Float64 d[], size_t nd),
+    (R, u, nu, k, nk, s, ns, d, nd))
+FWD(fmi3GetOutputDerivatives, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Int32 o[],
+                               fmi3Float64 v[], size_t nv), (R, vr, nvr, o, v, nv))
+
+/* ---------------------------------------------------------------- refused (item 2) */
+#define NOT_IMPLEMENTED "not supported by this FMU (pythonfmu3 0.3.4 does not implement it)"
+#define NO_EVENT_MODE "not supported: this FMU has no event mode (hasEventMode = false)"
+#define CO_SIMULATION_ONLY "a Model Exchange function; this FMU supports co-simulation only"
+REFUSE(fmi3GetBinary, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, size_t sizes[], fmi3Binary v[],
+                       size_t nv), "this FMU has no Binary variables")
+REFUSE(fmi3SetBinary, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const size_t sizes[],
+                       const fmi3Binary v[], size_t nv), "this FMU has no Binary variables")
+REFUSE(fmi3GetClock, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Clock v[]),
+       "this FMU has no clocks")
+REFUSE(fmi3SetClock, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Clock v[]),
+       "this FMU has no clocks")
+REFUSE(fmi3GetIntervalDecimal, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[],
+                                fmi3IntervalQualifier q[]), "this FMU has no clocks")
+REFUSE(fmi3GetIntervalFraction, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3UInt64 n[],
+                                 fmi3UInt64 r[], fmi3IntervalQualifier q[]), "this FMU has no clocks")
+REFUSE(fmi3GetShiftDecimal, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[]),
+       "this FMU has no clocks")
+REFUSE(fmi3GetShiftFraction, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3UInt64 n[],
+                              fmi3UInt64 r[]), "this FMU has no clocks")
+REFUSE(fmi3SetIntervalDecimal, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 v[]),
+       "this FMU has no clocks")
+REFUSE(fmi3SetIntervalFraction, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3UInt64 n[],
+                                 const fmi3UInt64 r[]), "this FMU has no clocks")
+REFUSE(fmi3SetShiftDecimal, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 v[]),
+       "this FMU has no clocks")
+REFUSE(fmi3SetShiftFraction, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3UInt64 n[],
+                              const fmi3UInt64 r[]), "this FMU has no clocks")
+REFUSE(fmi3ActivateModelPartition, (fmi3Instance c, fmi3ValueReference clock, fmi3Float64 t), "this FMU has no clocks")
+REFUSE(fmi3GetNumberOfVariableDependencies, (fmi3Instance c, fmi3ValueReference vr, size_t *n), NOT_IMPLEMENTED)
+REFUSE(fmi3GetVariableDependencies, (fmi3Instance c, fmi3ValueReference vr, size_t ed[], fmi3ValueReference iv[],
+                                     size_t ei[], fmi3DependencyKind k[], size_t n), NOT_IMPLEMENTED)
+REFUSE(fmi3GetAdjointDerivative, (fmi3Instance c, const fmi3ValueReference u[], size_t nu, const fmi3ValueReference k[],
+                                  size_t nk, const fmi3Float64 s[], size_t ns, fmi3Float64 d[], size_t nd),
+       NOT_IMPLEMENTED)
+REFUSE(fmi3EnterEventMode, (fmi3Instance c), NO_EVENT_MODE)
+REFUSE(fmi3EvaluateDiscreteStates, (fmi3Instance c), NO_EVENT_MODE)
+REFUSE(fmi3UpdateDiscreteStates, (fmi3Instance c, fmi3Boolean *update, fmi3Boolean *terminate, fmi3Boolean *nominals,
+                                  fmi3Boolean *values, fmi3Boolean *defined, fmi3Float64 *next), NO_EVENT_MODE)
+REFUSE(fmi3EnterContinuousTimeMode, (fmi3Instance c), CO_SIMULATION_ONLY)
+REFUSE(fmi3CompletedIntegratorStep, (fmi3Instance c, fmi3Boolean nsp, fmi3Boolean *event, fmi3Boolean *terminate),
+       CO_SIMULATION_ONLY)
+REFUSE(fmi3SetTime, (fmi3Instance c, fmi3Float64 t), CO_SIMULATION_ONLY)
+REFUSE(fmi3SetContinuousStates, (fmi3Instance c, const fmi3Float64 x[], size_t n), CO_SIMULATION_ONLY)
+REFUSE(fmi3GetContinuousStates, (fmi3Instance c, fmi3Float64 x[], size_t n), CO_SIMULATION_ONLY)
+REFUSE(fmi3GetContinuousStateDerivatives, (fmi3Instance c, fmi3Float64 dx[], size_t n), CO_SIMULATION_ONLY)
+REFUSE(fmi3GetNominalsOfContinuousStates, (fmi3Instance c, fmi3Float64 x[], size_t n), CO_SIMULATION_ONLY)
+REFUSE(fmi3GetEventIndicators, (fmi3Instance c, fmi3Float64 z[], size_t n), CO_SIMULATION_ONLY)
+REFUSE(fmi3GetNumberOfEventIndicators, (fmi3Instance c, size_t *n), CO_SIMULATION_ONLY)
+REFUSE(fmi3GetNumberOfContinuousStates, (fmi3Instance c, size_t *n), CO_SIMULATION_ONLY)
+
+/* ---------------------------------------------------------------- FMU state (item 4) */
+#define KNOWN_STATE(fn, s)                                                                                     \
+    if (!(s)) return refuse(w, fn ": the FMU state is NULL");                                                 \
+    if (state_index(&w->states, s) < 0) return refuse(w, fn ": FMU state %p was not created by this instance or was freed", (void *)(s));
+
+static fmi3FreeFMUStateTYPE *real_free_state(void) {
+    static fmi3FreeFMUStateTYPE *f = NULL;
+    if (!f) f = (fmi3FreeFMUStateTYPE *)shim_sym("fmi3FreeFMUState");
+    return f;
+}
+
+/* a new handle from the wrapper: kept if the call succeeded, freed otherwise (a refused state is Python's None) */
+static fmi3Status adopt_state(W *w, fmi3Status r, fmi3FMUState fresh, fmi3FMUState *s, const char *fn) {
+    fmi3FreeFMUStateTYPE *free_state = real_free_state();
+    if (r > fmi3Warning || !fresh) {
+        if (fresh && free_state) free_state(w->real, &fresh);
+        return r > fmi3Warning ? r : refuse(w, "%s: no state was created", fn);
+    }
+    int old = *s ? state_index(&w->states, *s) : -1;
+    if (old >= 0) {                        /* FMI 3.0: a non-NULL *FMUState is overwritten (reused) */
+        if (free_state) free_state(w->real, s);
+        state_drop(&w->states, old);
+    }
+    if (state_add(&w->states, fresh) != 0) {
+        if (free_state) free_state(w->real, &fresh);
+        return refuse(w, "%s: out of memory", fn);
+    }
+    *s = fresh;
+    return r;
+}
+
+FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *s) {
+    static fmi3GetFMUStateTYPE *f = NULL;
+    if (!f) f = (fmi3GetFMUStateTYPE *)shim_sym("fmi3GetFMUState");
+    if (!c) return fmi3Error;
+    W *w = (W *)c;
+    if (!f || w->dead) return fmi3Fatal;
+    if (!s) return refuse(w, "fmi3GetFMUState: the FMUState pointer is NULL");
+    if (*s && state_index(&w->states, *s) < 0)
+        return refuse(w, "fmi3GetFMUState: *FMUState %p is neither NULL nor a state of this instance", (void *)*s);
+    fmi3FMUState fresh = NULL;
+    w->worst = fmi3OK;
+    fmi3Status r = f(w->real, &fresh);
+    if (w->worst > r) r = w->worst;
+    if (r == fmi3Fatal) { w->dead = 1; return r; }
+    return adopt_state(w, r, fresh, s, "fmi3GetFMUState");
+}
+
+FWDC(fmi3SetFMUState, (fmi3Instance c, fmi3FMUState s), (R, s), KNOWN_STATE("fmi3SetFMUState", s))
+
+FMI3_Export fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *s) {
+    if (!c) return fmi3Error;
+    W *w = (W *)c;
+    if (w->dead) return fmi3Fatal;
+    if (!s || !*s) return fmi3OK;          /* FMI 3.0: a NULL state is ignored (so is a second free) */
+    int i = state_index(&w->states, *s);
+    if (i < 0) return refuse(w, "fmi3FreeFMUState: FMU state %p was not created by this instance or was freed", (void *)*s);
+    fmi3FreeFMUStateTYPE *f = real_free_state();
+    if (!f) return fmi3Fatal;
+    f(w->real, s);
+    state_drop(&w->states, i);
+    *s = NULL;
+    return fmi3OK;
+}
+
+FWDC(fmi3SerializedFMUStateSize, (fmi3Instance c, fmi3FMUState s, size_t *n), (R, s, n),
+     KNOWN_STATE("fmi3SerializedFMUStateSize", s)
+     if (!n) return refuse(w, "fmi3SerializedFMUStateSize: the size pointer is NULL");)
+
+FMI3_Export fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState s, fmi3Byte b[], size_t n) {
+    static fmi3SerializeFMUStateTYPE *f = NULL;
+    if (!f) f = (fmi3SerializeFMUStateTYPE *)shim_sym("fmi3SerializeFMUState");
+    if (!c) return fmi3Error;
+    W *w = (W *)c;
+    if (!f || w->dead) return fmi3Fatal;
+    KNOWN_STATE("fmi3SerializeFMUState", s)
+    size_t needed = 0;
+    fmi3Status r = fmi3SerializedFMUStateSize(c, s, &needed);
+    if (r > fmi3Warning) return r;
+    if (n < needed) return refuse(w, "fmi3SerializeFMUState: the buffer has %zu bytes, the state needs %zu", n, needed);
+    if (needed > 0 && !b) return refuse(w, "fmi3SerializeFMUState: the buffer is NULL");
+    w->worst = fmi3OK;
+    r = f(w->real, s, b, needed);          /* pythonfmu3 copies as many bytes as it is told */
+    if (w->worst > r) r = w->worst;
+    if (r == fmi3Fatal) w->dead = 1;
+    return r;
+}
+
+FMI3_Export fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[], size_t n, fmi3FMUState *s) {
+    static fmi3DeserializeFMUStateTYPE *f = NULL;
+    if (!f) f = (fmi3DeserializeFMUStateTYPE *)shim_sym("fmi3DeserializeFMUState");
+    if (!c) return fmi3Error;
+    W *w = (W *)c;
+    if (!f || w->dead) return fmi3Fatal;
+    if (!s) return refuse(w, "fmi3DeserializeFMUState: the FMUState pointer is NULL");
+    if (n > 0 && !b) return refuse(w, "fmi3DeserializeFMUState: the byte array is NULL");
+    if (*s && state_index(&w->states, *s) < 0)
+        return refuse(w, "fmi3DeserializeFMUState: *FMUState %p is neither NULL nor a state of this instance", (void *)*s);
+    static const fmi3Byte none[1] = {0};
+    fmi3FMUState fresh = NULL;
+    w->worst = fmi3OK;
+    fmi3Status r = f(w->real, n ? b : none, n, &fresh);
+    if (w->worst > r) r = w->worst;
+    if (r == fmi3Fatal) { w->dead = 1; return r; }
+    char why[2048];
+    if (r <= fmi3Warning && fresh && state_problem(fresh, why, sizeof why)) {
+        fmi3FreeFMUStateTYPE *free_state = real_free_state();
+        if (free_state) free_state(w->real, &fresh);
+        return refuse(w, "fmi3DeserializeFMUState: %s", why);
+    }
+    return adopt_state(w, r, fresh, s, "fmi3DeserializeFMUState");
+}
