@@ -1,7 +1,8 @@
 /* fmu_shim.c - drop-in binaries/linux64/<id>.so for pythonfmu 0.7.0 FMUs (FMI 2.0).
  *
  * Loading libpython and pythonfmu's real binary <id>.pythonfmu.so, starting and finalising Python and the
- * order of teardown at process exit: shim_python.h (shared with the FMI 3.0 shim, fmu_shim3.c). This file
+ * order of teardown at process exit: shim_python.h; forwarding and the FMU state functions: shim_api.h (both
+ * shared with the FMI 3.0 shim, fmu_shim3.c). This file
  *   1. forwards every fmi2* call to it, wrapping the component: the shim's own logger callback records the worst
  *      status the slave logged (Fmi2Slave.log(msg, Fmi2Status.error)) during a call, and the call returns
  *      max(real status, worst logged status). That lets a pythonfmu setter reject a value with fmi2Error.
@@ -57,29 +58,27 @@ static fmi2Status refuse(W *w, const char *fmt, ...) {
         if (!f) f = (ret(*)(void))shim_sym(#name);                           \
         return f ? f() : errval;                                             \
     }
-/* params: full parameter list starting with fmi2Component c; args: argument list after the component;
- * check: statements run before the call (they may return a refusal) */
-#define FWDC(name, params, args, check)                                      \
-    FMI2_Export fmi2Status name params {                                     \
-        static name##TYPE *f = NULL;                                         \
-        if (!f) f = (name##TYPE *)shim_sym(#name);                           \
-        if (!c) return fmi2Error;                                            \
-        if (!f) return fmi2Fatal;                                            \
-        W *w = (W *)c;                                                       \
-        if (w->dead) return fmi2Fatal;                                       \
-        check                                                                \
-        w->worst = fmi2OK;                                                   \
-        fmi2Status r = f args;                                               \
-        if (w->worst > r) r = w->worst;                                      \
-        if (r == fmi2Fatal) w->dead = 1;                                     \
-        return r;                                                            \
-    }
-#define FWD(name, params, args) FWDC(name, params, args, )
 /* get/set of n values: refuse NULL arrays (pythonfmu would read them) */
 #define FWDA(name, T)                                                                          \
     FWDC(name, (fmi2Component c, const fmi2ValueReference vr[], size_t n, T v[]), (R, vr, n, v), \
          if (NULLS(n, vr, v)) return refuse(w, #name ": NULL value reference or value array for %zu variables", n);)
 #define R ((W *)c)->real
+#define ST fmi2Status
+#define ST_OK fmi2OK
+#define ST_WARNING fmi2Warning
+#define ST_ERROR fmi2Error
+#define ST_FATAL fmi2Fatal
+#define EXPORT FMI2_Export
+#define INSTANCE fmi2Component
+#define STATE fmi2FMUstate
+#define BYTE fmi2Byte
+#define GET_STATE fmi2GetFMUstate
+#define SET_STATE fmi2SetFMUstate
+#define FREE_STATE fmi2FreeFMUstate
+#define STATE_SIZE fmi2SerializedFMUstateSize
+#define SERIALIZE_STATE fmi2SerializeFMUstate
+#define DESERIALIZE_STATE fmi2DeSerializeFMUstate
+#include "shim_api.h"                      /* FWDC, FWD and the FMU state functions (item 3) */
 
 FWD0(const char *, fmi2GetTypesPlatform, "default")
 FWD0(const char *, fmi2GetVersion, "2.0")
@@ -119,7 +118,7 @@ FMI2_Export void fmi2FreeInstance(fmi2Component c) {
     static fmi2FreeInstanceTYPE *f = NULL;
     static fmi2FreeFMUstateTYPE *free_state = NULL;
     if (!f) f = (fmi2FreeInstanceTYPE *)shim_sym("fmi2FreeInstance");
-    if (!free_state) free_state = (fmi2FreeFMUstateTYPE *)shim_sym("fmi2FreeFMUstate");
+    if (!free_state) free_state = real_free_state();
     if (!c) return;
     W *w = (W *)c;
     /* pythonfmu 0.7.0 frees the Python object when it reports fmi2Fatal and frees it again in
@@ -152,118 +151,6 @@ FWDA(fmi2SetReal, const fmi2Real)
 FWDA(fmi2SetInteger, const fmi2Integer)
 FWDA(fmi2SetBoolean, const fmi2Boolean)
 FWDA(fmi2SetString, const fmi2String)
-
-#define KNOWN_STATE(fn, s)                                                                                     \
-    if (!(s)) return refuse(w, fn ": the FMU state is NULL");                                                 \
-    if (state_index(&w->states, s) < 0) return refuse(w, fn ": FMU state %p was not created by this instance or was freed", (void *)(s));
-
-static fmi2FreeFMUstateTYPE *real_free_state(void) {
-    static fmi2FreeFMUstateTYPE *f = NULL;
-    if (!f) f = (fmi2FreeFMUstateTYPE *)shim_sym("fmi2FreeFMUstate");
-    return f;
-}
-
-/* a new handle from the wrapper: kept if the call succeeded, freed otherwise (pythonfmu hands out None) */
-static fmi2Status adopt_state(W *w, fmi2Status r, fmi2FMUstate fresh, fmi2FMUstate *s, const char *fn) {
-    fmi2FreeFMUstateTYPE *free_state = real_free_state();
-    if (r > fmi2Warning || !fresh) {
-        if (fresh && free_state) free_state(w->real, &fresh);
-        return r > fmi2Warning ? r : refuse(w, "%s: no state was created", fn);
-    }
-    int old = *s ? state_index(&w->states, *s) : -1;
-    if (old >= 0) {                        /* FMI 2.0: a non-NULL *FMUstate is overwritten (reused) */
-        if (free_state) free_state(w->real, s);
-        state_drop(&w->states, old);
-    }
-    if (state_add(&w->states, fresh) != 0) {
-        if (free_state) free_state(w->real, &fresh);
-        return refuse(w, "%s: out of memory", fn);
-    }
-    *s = fresh;
-    return r;
-}
-
-FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) {
-    static fmi2GetFMUstateTYPE *f = NULL;
-    if (!f) f = (fmi2GetFMUstateTYPE *)shim_sym("fmi2GetFMUstate");
-    if (!c) return fmi2Error;
-    W *w = (W *)c;
-    if (!f || w->dead) return fmi2Fatal;
-    if (!s) return refuse(w, "fmi2GetFMUstate: the FMUstate pointer is NULL");
-    if (*s && state_index(&w->states, *s) < 0)
-        return refuse(w, "fmi2GetFMUstate: *FMUstate %p is neither NULL nor a state of this instance", (void *)*s);
-    fmi2FMUstate fresh = NULL;
-    w->worst = fmi2OK;
-    fmi2Status r = f(w->real, &fresh);
-    if (w->worst > r) r = w->worst;
-    if (r == fmi2Fatal) { w->dead = 1; return r; }
-    return adopt_state(w, r, fresh, s, "fmi2GetFMUstate");
-}
-
-FWDC(fmi2SetFMUstate, (fmi2Component c, fmi2FMUstate s), (R, s), KNOWN_STATE("fmi2SetFMUstate", s))
-
-FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) {
-    if (!c) return fmi2Error;
-    W *w = (W *)c;
-    if (w->dead) return fmi2Fatal;
-    if (!s || !*s) return fmi2OK;          /* FMI 2.0: a NULL state is ignored (so is a second free) */
-    int i = state_index(&w->states, *s);
-    if (i < 0) return refuse(w, "fmi2FreeFMUstate: FMU state %p was not created by this instance or was freed", (void *)*s);
-    fmi2FreeFMUstateTYPE *f = real_free_state();
-    if (!f) return fmi2Fatal;
-    f(w->real, s);
-    state_drop(&w->states, i);
-    *s = NULL;
-    return fmi2OK;
-}
-
-FWDC(fmi2SerializedFMUstateSize, (fmi2Component c, fmi2FMUstate s, size_t *n), (R, s, n),
-     KNOWN_STATE("fmi2SerializedFMUstateSize", s)
-     if (!n) return refuse(w, "fmi2SerializedFMUstateSize: the size pointer is NULL");)
-
-FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) {
-    static fmi2SerializeFMUstateTYPE *f = NULL;
-    if (!f) f = (fmi2SerializeFMUstateTYPE *)shim_sym("fmi2SerializeFMUstate");
-    if (!c) return fmi2Error;
-    W *w = (W *)c;
-    if (!f || w->dead) return fmi2Fatal;
-    KNOWN_STATE("fmi2SerializeFMUstate", s)
-    size_t needed = 0;
-    fmi2Status r = fmi2SerializedFMUstateSize(c, s, &needed);
-    if (r > fmi2Warning) return r;
-    if (n < needed) return refuse(w, "fmi2SerializeFMUstate: the buffer has %zu bytes, the state needs %zu", n, needed);
-    if (needed > 0 && !b) return refuse(w, "fmi2SerializeFMUstate: the buffer is NULL");
-    w->worst = fmi2OK;
-    r = f(w->real, s, b, needed);          /* pythonfmu copies as many bytes as it is told */
-    if (w->worst > r) r = w->worst;
-    if (r == fmi2Fatal) w->dead = 1;
-    return r;
-}
-
-FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) {
-    static fmi2DeSerializeFMUstateTYPE *f = NULL;
-    if (!f) f = (fmi2DeSerializeFMUstateTYPE *)shim_sym("fmi2DeSerializeFMUstate");
-    if (!c) return fmi2Error;
-    W *w = (W *)c;
-    if (!f || w->dead) return fmi2Fatal;
-    if (!s) return refuse(w, "fmi2DeSerializeFMUstate: the FMUstate pointer is NULL");
-    if (n > 0 && !b) return refuse(w, "fmi2DeSerializeFMUstate: the byte array is NULL");
-    if (*s && state_index(&w->states, *s) < 0)
-        return refuse(w, "fmi2DeSerializeFMUstate: *FMUstate %p is neither NULL nor a state of this instance", (void *)*s);
-    static const fmi2Byte none[1] = {0};
-    fmi2FMUstate fresh = NULL;
-    w->worst = fmi2OK;
-    fmi2Status r = f(w->real, n ? b : none, n, &fresh);
-    if (w->worst > r) r = w->worst;
-    if (r == fmi2Fatal) { w->dead = 1; return r; }
-    char why[2048];
-    if (r <= fmi2Warning && fresh && state_problem(fresh, why, sizeof why)) {
-        fmi2FreeFMUstateTYPE *free_state = real_free_state();
-        if (free_state) free_state(w->real, &fresh);
-        return refuse(w, "fmi2DeSerializeFMUstate: %s", why);
-    }
-    return adopt_state(w, r, fresh, s, "fmi2DeSerializeFMUstate");
-}
 
 FWD(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], fmi2Real df[]), (R, u, nu, z, nz, dv, df))
 FWD(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], const fmi2Real v[]), (R, vr, n, o, v))

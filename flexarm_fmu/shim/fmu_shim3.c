@@ -1,7 +1,8 @@
 /* fmu_shim3.c - drop-in binaries/x86_64-linux/<id>.so for pythonfmu3 0.3.4 FMUs (FMI 3.0 co-simulation).
  *
  * Loading libpython and pythonfmu3's real binary <id>.pythonfmu.so, starting and finalising Python and the
- * order of teardown at process exit: shim_python.h (shared with the FMI 2.0 shim, fmu_shim.c; pythonfmu3 keeps
+ * order of teardown at process exit: shim_python.h; forwarding and the FMU state functions: shim_api.h (both
+ * shared with the FMI 2.0 shim, fmu_shim.c; pythonfmu3 keeps
  * pythonfmu's static shared_ptr<PyState> and its onLibraryUnload, and exports finalizePythonInterpreter too).
  * This file exports every fmi3* function the wrapper exports and
  *   1. forwards the co-simulation API (instantiation, initialisation, get/set of the value types the wrapper
@@ -61,25 +62,23 @@ static fmi3Status refuse(W *w, const char *fmt, ...) {
     return fmi3Error;
 }
 
-/* params: full parameter list starting with fmi3Instance c; args: argument list of the real call;
- * check: statements run before the call (they may return a refusal) */
-#define FWDC(name, params, args, check)                                      \
-    FMI3_Export fmi3Status name params {                                     \
-        static name##TYPE *f = NULL;                                         \
-        if (!f) f = (name##TYPE *)shim_sym(#name);                           \
-        if (!c) return fmi3Error;                                            \
-        if (!f) return fmi3Fatal;                                            \
-        W *w = (W *)c;                                                       \
-        if (w->dead) return fmi3Fatal;                                       \
-        check                                                                \
-        w->worst = fmi3OK;                                                   \
-        fmi3Status r = f args;                                               \
-        if (w->worst > r) r = w->worst;                                      \
-        if (r == fmi3Fatal) w->dead = 1;                                     \
-        return r;                                                            \
-    }
-#define FWD(name, params, args) FWDC(name, params, args, )
 #define R ((W *)c)->real
+#define ST fmi3Status
+#define ST_OK fmi3OK
+#define ST_WARNING fmi3Warning
+#define ST_ERROR fmi3Error
+#define ST_FATAL fmi3Fatal
+#define EXPORT FMI3_Export
+#define INSTANCE fmi3Instance
+#define STATE fmi3FMUState
+#define BYTE fmi3Byte
+#define GET_STATE fmi3GetFMUState
+#define SET_STATE fmi3SetFMUState
+#define FREE_STATE fmi3FreeFMUState
+#define STATE_SIZE fmi3SerializedFMUStateSize
+#define SERIALIZE_STATE fmi3SerializeFMUState
+#define DESERIALIZE_STATE fmi3DeserializeFMUState
+#include "shim_api.h"                      /* FWDC, FWD and the FMU state functions (item 4) */
 
 /* refused without calling the wrapper (item 2); params as for FWDC */
 #define REFUSE(name, params, why)                                            \
@@ -180,7 +179,7 @@ FMI3_Export void fmi3FreeInstance(fmi3Instance c) {
     static fmi3FreeInstanceTYPE *f = NULL;
     static fmi3FreeFMUStateTYPE *free_state = NULL;
     if (!f) f = (fmi3FreeInstanceTYPE *)shim_sym("fmi3FreeInstance");
-    if (!free_state) free_state = (fmi3FreeFMUStateTYPE *)shim_sym("fmi3FreeFMUState");
+    if (!free_state) free_state = real_free_state();
     if (!c) return;
     W *w = (W *)c;
     if (f && !w->dead) {                   /* after a fatal, leak instead (item 3) */
@@ -269,116 +268,3 @@ REFUSE(fmi3GetNominalsOfContinuousStates, (fmi3Instance c, fmi3Float64 x[], size
 REFUSE(fmi3GetEventIndicators, (fmi3Instance c, fmi3Float64 z[], size_t n), CO_SIMULATION_ONLY)
 REFUSE(fmi3GetNumberOfEventIndicators, (fmi3Instance c, size_t *n), CO_SIMULATION_ONLY)
 REFUSE(fmi3GetNumberOfContinuousStates, (fmi3Instance c, size_t *n), CO_SIMULATION_ONLY)
-
-/* ---------------------------------------------------------------- FMU state (item 4) */
-#define KNOWN_STATE(fn, s)                                                                                     \
-    if (!(s)) return refuse(w, fn ": the FMU state is NULL");                                                 \
-    if (state_index(&w->states, s) < 0) return refuse(w, fn ": FMU state %p was not created by this instance or was freed", (void *)(s));
-
-static fmi3FreeFMUStateTYPE *real_free_state(void) {
-    static fmi3FreeFMUStateTYPE *f = NULL;
-    if (!f) f = (fmi3FreeFMUStateTYPE *)shim_sym("fmi3FreeFMUState");
-    return f;
-}
-
-/* a new handle from the wrapper: kept if the call succeeded, freed otherwise (a refused state is Python's None) */
-static fmi3Status adopt_state(W *w, fmi3Status r, fmi3FMUState fresh, fmi3FMUState *s, const char *fn) {
-    fmi3FreeFMUStateTYPE *free_state = real_free_state();
-    if (r > fmi3Warning || !fresh) {
-        if (fresh && free_state) free_state(w->real, &fresh);
-        return r > fmi3Warning ? r : refuse(w, "%s: no state was created", fn);
-    }
-    int old = *s ? state_index(&w->states, *s) : -1;
-    if (old >= 0) {                        /* FMI 3.0: a non-NULL *FMUState is overwritten (reused) */
-        if (free_state) free_state(w->real, s);
-        state_drop(&w->states, old);
-    }
-    if (state_add(&w->states, fresh) != 0) {
-        if (free_state) free_state(w->real, &fresh);
-        return refuse(w, "%s: out of memory", fn);
-    }
-    *s = fresh;
-    return r;
-}
-
-FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *s) {
-    static fmi3GetFMUStateTYPE *f = NULL;
-    if (!f) f = (fmi3GetFMUStateTYPE *)shim_sym("fmi3GetFMUState");
-    if (!c) return fmi3Error;
-    W *w = (W *)c;
-    if (!f || w->dead) return fmi3Fatal;
-    if (!s) return refuse(w, "fmi3GetFMUState: the FMUState pointer is NULL");
-    if (*s && state_index(&w->states, *s) < 0)
-        return refuse(w, "fmi3GetFMUState: *FMUState %p is neither NULL nor a state of this instance", (void *)*s);
-    fmi3FMUState fresh = NULL;
-    w->worst = fmi3OK;
-    fmi3Status r = f(w->real, &fresh);
-    if (w->worst > r) r = w->worst;
-    if (r == fmi3Fatal) { w->dead = 1; return r; }
-    return adopt_state(w, r, fresh, s, "fmi3GetFMUState");
-}
-
-FWDC(fmi3SetFMUState, (fmi3Instance c, fmi3FMUState s), (R, s), KNOWN_STATE("fmi3SetFMUState", s))
-
-FMI3_Export fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *s) {
-    if (!c) return fmi3Error;
-    W *w = (W *)c;
-    if (w->dead) return fmi3Fatal;
-    if (!s || !*s) return fmi3OK;          /* FMI 3.0: a NULL state is ignored (so is a second free) */
-    int i = state_index(&w->states, *s);
-    if (i < 0) return refuse(w, "fmi3FreeFMUState: FMU state %p was not created by this instance or was freed", (void *)*s);
-    fmi3FreeFMUStateTYPE *f = real_free_state();
-    if (!f) return fmi3Fatal;
-    f(w->real, s);
-    state_drop(&w->states, i);
-    *s = NULL;
-    return fmi3OK;
-}
-
-FWDC(fmi3SerializedFMUStateSize, (fmi3Instance c, fmi3FMUState s, size_t *n), (R, s, n),
-     KNOWN_STATE("fmi3SerializedFMUStateSize", s)
-     if (!n) return refuse(w, "fmi3SerializedFMUStateSize: the size pointer is NULL");)
-
-FMI3_Export fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState s, fmi3Byte b[], size_t n) {
-    static fmi3SerializeFMUStateTYPE *f = NULL;
-    if (!f) f = (fmi3SerializeFMUStateTYPE *)shim_sym("fmi3SerializeFMUState");
-    if (!c) return fmi3Error;
-    W *w = (W *)c;
-    if (!f || w->dead) return fmi3Fatal;
-    KNOWN_STATE("fmi3SerializeFMUState", s)
-    size_t needed = 0;
-    fmi3Status r = fmi3SerializedFMUStateSize(c, s, &needed);
-    if (r > fmi3Warning) return r;
-    if (n < needed) return refuse(w, "fmi3SerializeFMUState: the buffer has %zu bytes, the state needs %zu", n, needed);
-    if (needed > 0 && !b) return refuse(w, "fmi3SerializeFMUState: the buffer is NULL");
-    w->worst = fmi3OK;
-    r = f(w->real, s, b, needed);          /* pythonfmu3 copies as many bytes as it is told */
-    if (w->worst > r) r = w->worst;
-    if (r == fmi3Fatal) w->dead = 1;
-    return r;
-}
-
-FMI3_Export fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[], size_t n, fmi3FMUState *s) {
-    static fmi3DeserializeFMUStateTYPE *f = NULL;
-    if (!f) f = (fmi3DeserializeFMUStateTYPE *)shim_sym("fmi3DeserializeFMUState");
-    if (!c) return fmi3Error;
-    W *w = (W *)c;
-    if (!f || w->dead) return fmi3Fatal;
-    if (!s) return refuse(w, "fmi3DeserializeFMUState: the FMUState pointer is NULL");
-    if (n > 0 && !b) return refuse(w, "fmi3DeserializeFMUState: the byte array is NULL");
-    if (*s && state_index(&w->states, *s) < 0)
-        return refuse(w, "fmi3DeserializeFMUState: *FMUState %p is neither NULL nor a state of this instance", (void *)*s);
-    static const fmi3Byte none[1] = {0};
-    fmi3FMUState fresh = NULL;
-    w->worst = fmi3OK;
-    fmi3Status r = f(w->real, n ? b : none, n, &fresh);
-    if (w->worst > r) r = w->worst;
-    if (r == fmi3Fatal) { w->dead = 1; return r; }
-    char why[2048];
-    if (r <= fmi3Warning && fresh && state_problem(fresh, why, sizeof why)) {
-        fmi3FreeFMUStateTYPE *free_state = real_free_state();
-        if (free_state) free_state(w->real, &fresh);
-        return refuse(w, "fmi3DeserializeFMUState: %s", why);
-    }
-    return adopt_state(w, r, fresh, s, "fmi3DeserializeFMUState");
-}
