@@ -1,9 +1,9 @@
 /* fmu_shim3.c - drop-in binaries/x86_64-linux/<id>.so for pythonfmu3 0.3.4 FMUs (FMI 3.0 co-simulation).
  *
  * Loading libpython and pythonfmu3's real binary <id>.pythonfmu.so, starting and finalising Python and the
- * order of teardown at process exit: shim_python.h; forwarding and the FMU state functions: shim_api.h (both
- * shared with the FMI 2.0 shim, fmu_shim.c; pythonfmu3 keeps
- * pythonfmu's static shared_ptr<PyState> and its onLibraryUnload, and exports finalizePythonInterpreter too).
+ * order of teardown at process exit: shim_python.h (pythonfmu3 keeps pythonfmu's static shared_ptr<PyState>
+ * and its onLibraryUnload, and exports finalizePythonInterpreter too); forwarding and the FMU state functions:
+ * shim_api.h. Both are shared with the FMI 2.0 shim, fmu_shim.c.
  * This file exports every fmi3* function the wrapper exports and
  *   1. forwards the co-simulation API (instantiation, initialisation, get/set of the value types the wrapper
  *      implements, doStep, terminate, reset, FMU state), wrapping the instance: the shim's own logMessage
