@@ -98,8 +98,8 @@ def adapter(resources: str, config: dict) -> type:
 
         # ------------------------------------------------------------------------ life cycle
         def enter_initialization_mode(self):
-            # FMI 3.0 passes the start time to fmi3EnterInitializationMode; pythonfmu3 calls setup_experiment
-            # with it first
+            # pythonfmu3 0.3.4 drops fmi3EnterInitializationMode's startTime and never calls setup_experiment:
+            # the slave keeps the start time it was built with (the DefaultExperiment's, README)
             return self.slave.enter_initialization_mode()
 
         def setup_experiment(self, start_time):
