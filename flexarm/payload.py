@@ -63,10 +63,14 @@ from .controller import ArmController
 from .interpolation import TrajectoryInterpolator, grid_row
 from .model import all_terms, build_model
 from .params import ArmParameters
-from .trajectory import Trajectory, check_family
+from .trajectory import ARRAY_FIELDS, Trajectory, check_family
 
 __all__ = ["PayloadFamily", "EstimatorSettings", "PayloadControllerOutputs", "PayloadController",
            "interpolation_error"]
+
+
+# the fields that differ between members (the time grid and the tip reference are common to all)
+PAYLOAD_DEPENDENT_FIELDS = tuple(name for name in ARRAY_FIELDS if name not in ("times", "tip_desired"))
 
 
 class PayloadFamily:
@@ -100,8 +104,7 @@ class PayloadFamily:
         if u == 0.0:
             return self.members[j]
         a, b = self.members[j], self.members[j + 1]
-        fields = {name: (1.0 - u) * getattr(a, name) + u * getattr(b, name)
-                  for name in ("q_rd", "q_rd_dot", "q_rd_ddot", "q_f", "q_f_dot", "q_f_ddot", "y", "tau_ff")}
+        fields = {name: (1.0 - u) * getattr(a, name) + u * getattr(b, name) for name in PAYLOAD_DEPENDENT_FIELDS}
         arm = a.arm.replace(payload_mass=float(m))
         metadata = {**a.metadata, "arm": arm.to_dict(), "arm_hash": arm.parameter_hash(),
                     "payload_family": {"payloads_kg": self.payloads.tolist(), "interpolated_kg": float(m)}}
@@ -295,7 +298,7 @@ def interpolation_error(family: PayloadFamily, exact: Trajectory) -> dict:
     interpolated = family.trajectory_at(m)
     model = build_model(exact.arm)
     out = {name: float(np.abs(getattr(interpolated, name) - getattr(exact, name)).max())
-           for name in ("q_rd", "q_rd_dot", "q_rd_ddot", "q_f", "q_f_dot", "q_f_ddot", "tau_ff")}
+           for name in PAYLOAD_DEPENDENT_FIELDS}
     tips = [tip_position(model, np.hstack([tr.q_rd, tr.q_f])) for tr in (interpolated, exact)]
     out["tip_m"] = float(np.linalg.norm(tips[0] - tips[1], axis=1).max())
     out["payload_kg"] = float(m)
