@@ -18,8 +18,16 @@ the configuration dependence of M and V is left out of that matrix (modified New
 contraction of order h |dV/dv| / |M| per iteration, ~1e-3 at h = 1 ms.
 
 A new torque at the start of a step makes the acceleration jump; the state is restarted consistently by
-recomputing a_n from the equations of motion with the new torque and shifting a^_n by the same jump, so the
-torque really is held over [t_n, t_n + h] (no alpha_f-weighted blend with the previous torque).
+shifting a_n and a^_n by the jump M(q_n)^-1 B (tau_new - tau_old), so the torque really is held over
+[t_n, t_n + h] (no alpha_f-weighted blend with the previous torque). a depends on the torque only through that
+term, so the shift is exact; M^-1 B is part of the state, computed from the M of the last Newton iterate of
+the previous step (within newton_tol of q_n), which saves an evaluation of M, V, g per step.
+
+Cost per step (``flexarm bench``): about two evaluations of M, V, g per internal step. Two things keep it
+there: the Newton loop stops as soon as the error left is below the tolerance, estimated from the contraction
+rate (r / (1 - r) times the last correction), which saves the evaluation that only confirmed it; and the
+state carries the error control's refinement (how often it halved the step), so a stretch of motion that needs
+0.5 ms steps takes two of them per 1 ms call instead of first trying and rejecting the full step every call.
 
 Accuracy settings (``IntegratorSettings``): ``max_step`` (largest internal step, default 1 ms; a
 communication step h is split into ceil(h / max_step) equal steps), ``error_tol`` (local error per step,
@@ -29,7 +37,9 @@ meshes -- at n_e = 16 a 50 N.m step is then within 3.4e-6 rad of a 10 us referen
 1 ms steps were off by 1.2e-3 rad; 1e-8 gives 2e-7 rad -- at the price of many short steps while the
 stiff modes ring; error_tol = 1 switches it off), ``rho_inf`` (default 0.9: the 123 Hz mode loses ~0.7 % of
 its amplitude per period at 1 ms, modes of a few Hz are practically undamped) and ``newton_tol`` (the corrector stops
-when its position correction is below newton_tol * max(1, |q|), default 1e-12).
+when the position error left, the last correction or its contraction-rate extrapolation, is below newton_tol *
+max(1, |q|), default 1e-12). A step that needed refinement is doubled again after a step whose estimate is
+below error_tol / 10, the next call starting where the last one ended.
 """
 
 from __future__ import annotations
@@ -42,8 +52,10 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .model import Model, compute_all_terms, new_workspace
+from .model import Model, compute_all_terms, input_matrix, mass_matrix, new_workspace
 
+
+MAX_HALVINGS = 20  # the error control's smallest step: max_step / 2^20
 
 class IntegratorError(RuntimeError):
     """The step could not be taken (Newton did not converge, or the state became non-finite)."""
@@ -82,8 +94,12 @@ class IntegratorSettings:
 
 @dataclass
 class PlantState:
-    """Full integrator state: time, q, q', the true acceleration a and the generalized-alpha variable a^,
-    and the torque a was computed with. Plain arrays, so it copies and serialises exactly."""
+    """Full integrator state: time, q, q', the true acceleration a and the generalized-alpha variable a^, the
+    torque a was computed with, how many times the error control had halved the internal step at the end of
+    the last advance (the next one starts there, so a stretch that needs refined steps does not retry the full
+    step every call; 0: unrefined) and M(q)^-1 B (the
+    acceleration per unit torque, which restarts a after a torque jump without another evaluation of M, V, g).
+    Plain arrays, so it copies and serialises exactly."""
 
     time: float
     q: np.ndarray
@@ -91,22 +107,27 @@ class PlantState:
     qdd: np.ndarray
     qdd_alpha: np.ndarray
     tau: np.ndarray
+    refinement: np.ndarray  # (1,): halvings of the nominal internal step, an integer in [0, 20]
+    inertia_input: np.ndarray  # (n_dof, n_links): M(q)^-1 B
 
     def copy(self) -> "PlantState":
         return PlantState(self.time, self.q.copy(), self.qd.copy(), self.qdd.copy(), self.qdd_alpha.copy(),
-                          self.tau.copy())
+                          self.tau.copy(), self.refinement.copy(), self.inertia_input.copy())
 
     def to_vector(self) -> np.ndarray:
-        return np.concatenate([[self.time], self.q, self.qd, self.qdd, self.qdd_alpha, self.tau])
+        return np.concatenate([[self.time], self.q, self.qd, self.qdd, self.qdd_alpha, self.tau, self.refinement,
+                               self.inertia_input.ravel()])
 
     @classmethod
     def from_vector(cls, vector: np.ndarray, n_dof: int, n_links: int) -> "PlantState":
         vector = np.asarray(vector, float)
-        expected = 1 + 4 * n_dof + n_links
+        expected = 2 + 4 * n_dof + n_links + n_dof * n_links
         if vector.shape != (expected,):
             raise ValueError(f"plant state vector has shape {vector.shape}, expected ({expected},)")
-        parts = np.split(vector[1:], np.cumsum([n_dof, n_dof, n_dof, n_dof]))
-        return cls(float(vector[0]), *(p.copy() for p in parts))
+        parts = np.split(vector[1:], np.cumsum([n_dof, n_dof, n_dof, n_dof, n_links, 1]))
+        if not (0.0 <= parts[5][0] <= MAX_HALVINGS and parts[5][0] == int(parts[5][0])):
+            raise ValueError(f"plant state: step refinement {parts[5][0]!r} is not an integer in [0, {MAX_HALVINGS}]")
+        return cls(float(vector[0]), *(p.copy() for p in parts[:6]), parts[6].reshape(n_dof, n_links).copy())
 
 
 @numba.njit(cache=True)
@@ -226,37 +247,58 @@ def _newton_step(q, v, acc, acc_alpha, f, h, coef, tol, max_iter, damping, stiff
         a_new -= delta
         if not np.all(np.isfinite(a_new)):
             return 2
-        # Converged when the position correction is negligible; an acceleration criterion would hit the
-        # round-off floor of K q for the stiff high modes of fine meshes.
+        # Converged when the position error left is negligible; an acceleration criterion would hit the
+        # round-off floor of K q for the stiff high modes of fine meshes. The error left after a correction of
+        # size s contracting at rate r = s / s_previous is about s r / (1 - r) (a geometric series), so a fast
+        # contraction stops one evaluation before the correction itself is below tol.
         size = bp * np.max(np.abs(delta))
-        if size <= tol * max(1.0, np.max(np.abs(q_new))):
+        bound = tol * max(1.0, np.max(np.abs(q_new)))
+        rate = size / previous  # 0 at the first iteration (previous = inf): no rate known yet
+        if size <= bound or (0.0 < rate < 0.5 and size * rate / (1.0 - rate) <= bound):
             return 0
-        if size > 0.25 * previous:
+        if rate > 0.25:
             full_newton = True
         previous = size
     return 1
 
 
 @numba.njit(cache=True)
-def _generalized_alpha(q, v, acc, acc_alpha, f, restart, span, max_step, error_tol, coef, tol, max_iter, damping,
-                       stiffness, *kernel):
+def _inertia_input(M, low, unit, column, out):
+    """out = M^-1 B (B = [I; 0], the motors act on the relative joint angles); False if M is not positive
+    definite."""
+    if not _cholesky(M, low):
+        return False
+    for j in range(out.shape[1]):
+        unit[:] = 0.0
+        unit[j] = 1.0
+        _cholesky_solve(low, unit, column)
+        out[:, j] = column
+    return True
+
+
+@numba.njit(cache=True)
+def _generalized_alpha(q, v, acc, acc_alpha, torque_jump, refinement, inertia_input, f, span, max_step, error_tol, coef,
+                       tol, max_iter, damping, stiffness, *kernel):
     """Integrate over span in place with steps <= max_step, halving a step whose local error estimate
-    (Zienkiewicz-Xie: (beta - 1/6) h^2 |a_{n+1} - a_n|) exceeds error_tol or whose Newton solve fails.
-    ``restart``: f is a new torque, so first restart a and a^ consistently (module docstring).
+    (Zienkiewicz-Xie: (beta - 1/6) h^2 |a_{n+1} - a_n|) exceeds error_tol or whose Newton solve fails, and
+    doubling it again (up to the equal split of span) after a step whose estimate is below error_tol / 10.
+    ``torque_jump``: the change of torque at the start of span, which restarts a and a^ consistently (module
+    docstring) by inertia_input @ torque_jump (inertia_input = M(q)^-1 B, exact: a depends on the torque only
+    through M^-1 B tau). ``refinement`` (1,): the halvings of the nominal step to start with, those to start
+    the next call with on return; inertia_input is updated to the final q.
     Returns 0 on success, 1 if Newton stalled, 2 if non-finite, 3 if the step fell below max_step / 2^20.
     One workspace serves every evaluation of the call.
     """
     ndof = q.shape[0]
     ws = new_step_workspace(ndof, kernel[0].shape[0])  # kernel[0]: lengths
-    if restart:
-        a_start = _acceleration(q, v, f, damping, stiffness, kernel, ws[0])
-        acc_alpha += a_start - acc
-        acc[:] = a_start
+    jump = inertia_input @ torque_jump
+    acc += jump
+    acc_alpha += jump
     alpha_m, alpha_f, beta, gamma = coef[0], coef[1], coef[2], coef[3]
     a_new = np.empty(ndof)
     n_max = np.ceil(span / max_step - 1e-9)
     h_nominal = span / max(n_max, 1.0)  # equal steps when no refinement is needed
-    h = h_nominal
+    h = h_nominal / 2.0 ** refinement[0]
     t = 0.0
     while span - t > 1e-12 * span:
         remaining = span - t
@@ -266,7 +308,7 @@ def _generalized_alpha(q, v, acc, acc_alpha, f, restart, span, max_step, error_t
                               a_new)
         error = abs(beta - 1.0 / 6.0) * h_step * h_step * np.max(np.abs(a_new - acc)) if status == 0 else np.inf
         if error > error_tol * max(1.0, np.max(np.abs(q))):
-            if h_step < h_nominal / 1048576.0:
+            if h_step < h_nominal / 2.0 ** MAX_HALVINGS:
                 return status if status else 3
             h = 0.5 * h_step
             continue
@@ -278,12 +320,20 @@ def _generalized_alpha(q, v, acc, acc_alpha, f, restart, span, max_step, error_t
         t += h_step
         if error < 0.1 * error_tol:
             h = min(2.0 * h, h_nominal)
+    halvings = 0
+    while halvings < MAX_HALVINGS and h_nominal / 2.0 ** halvings > h * (1.0 + 1e-9):
+        halvings += 1
+    refinement[0] = halvings
+    # M of the last Newton iterate, within newton_tol of the final q.
+    work, low, probe, delta = ws[0], ws[2], ws[10], ws[11]
+    if not _inertia_input(work[0], low, probe, delta, inertia_input):
+        return 2
     return 0
 
 
 @numba.njit(cache=True)
-def _advance(q, v, acc, acc_alpha, held_tau, tau, span, max_step, error_tol, coef, tol, max_iter, damping, stiffness,
-             *kernel):
+def _advance(q, v, acc, acc_alpha, held_tau, refinement, inertia_input, tau, span, max_step, error_tol, coef, tol,
+             max_iter, damping, stiffness, *kernel):
     """advance's compiled part: refuse a non-finite tau (status -1), restart on a torque jump (held_tau is the
     torque acc was computed with; updated in place), then ``_generalized_alpha``. One call per step, so the
     Python side of a step is only the argument checks and the state copy."""
@@ -291,16 +341,12 @@ def _advance(q, v, acc, acc_alpha, held_tau, tau, span, max_step, error_tol, coe
     for i in range(n):
         if not np.isfinite(tau[i]):
             return -1
-    restart = False
-    for i in range(n):
-        if tau[i] != held_tau[i]:
-            restart = True
-    if restart:
-        held_tau[:] = tau
+    torque_jump = tau - held_tau
+    held_tau[:] = tau
     f = np.zeros(q.shape[0])
     f[:n] = tau
-    return _generalized_alpha(q, v, acc, acc_alpha, f, restart, span, max_step, error_tol, coef, tol, max_iter,
-                              damping, stiffness, *kernel)
+    return _generalized_alpha(q, v, acc, acc_alpha, torque_jump, refinement, inertia_input, f, span, max_step, error_tol,
+                              coef, tol, max_iter, damping, stiffness, *kernel)
 
 
 def _generalized_force(model: Model, tau) -> np.ndarray:
@@ -327,7 +373,8 @@ def initial_state(model: Model, q0, qd0=None, tau=None, time: float = 0.0) -> Pl
         raise ValueError(f"qd0 has shape {qd0.shape}, expected ({model.n_dof},)")
     tau = np.zeros(model.n_links) if tau is None else np.array(tau, float)
     acc = acceleration(q0, qd0, _generalized_force(model, tau), model.damping, model.stiffness, *model.kernel)
-    return PlantState(float(time), q0, qd0, acc, acc.copy(), tau.copy())
+    inertia_input = np.linalg.solve(mass_matrix(model, q0), input_matrix(model))
+    return PlantState(float(time), q0, qd0, acc, acc.copy(), tau.copy(), np.zeros(1), inertia_input)
 
 
 def advance(model: Model, state: PlantState, tau, h: float,
@@ -345,7 +392,8 @@ def advance(model: Model, state: PlantState, tau, h: float,
         raise ValueError(f"tau has shape {tau.shape}, expected ({model.n_links},)")
     new = state.copy()
     try:  # a torque jump restarts a, a^ (module docstring)
-        status = _advance(new.q, new.qd, new.qdd, new.qdd_alpha, new.tau, tau, h, settings.max_step,
+        status = _advance(new.q, new.qd, new.qdd, new.qdd_alpha, new.tau, new.refinement, new.inertia_input, tau, h,
+                          settings.max_step,
                           settings.error_tol, settings.coefficients, settings.newton_tol, settings.max_iterations,
                           model.damping, model.stiffness, *model.kernel)
     except np.linalg.LinAlgError:  # the full-Newton fallback met a singular Jacobian

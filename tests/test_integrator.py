@@ -223,18 +223,19 @@ def test_torque_step_response_is_mesh_converged_at_fine_step():
 # ------------------------------------------------------------------------------------------ serialisation
 
 def test_plant_state_vector_round_trip_is_bit_exact():
-    """PlantState.to_vector / from_vector is an exact (bitwise) round trip of time, q, q', a, a^ and tau, and
-    from_vector rejects a vector of the wrong length."""
+    """PlantState.to_vector / from_vector is an exact (bitwise) round trip of time, q, q', a, a^, tau, the step
+    refinement and M^-1 B, and from_vector rejects a vector of the wrong length or a refinement that is not an
+    integer in [0, 20]."""
     model = fm.build_model(PAPER)
     state = advance(model, initial_state(model, Q_R), np.array([50.0, -20.0, 5.0]), 7e-3)
     state.time = 0.1 + 0.2  # a float that is not a short decimal
     state.q[4] = -0.0
     state.qd[5] = 5e-324  # denormal
     vector = state.to_vector()
-    assert vector.shape == (1 + 4 * model.n_dof + model.n_links,)
+    assert vector.shape == (2 + 4 * model.n_dof + model.n_links + model.n_dof * model.n_links,)
     back = PlantState.from_vector(vector, model.n_dof, model.n_links)
     assert back.time == state.time and isinstance(back.time, float)
-    for name in ("q", "qd", "qdd", "qdd_alpha", "tau"):
+    for name in ("q", "qd", "qdd", "qdd_alpha", "tau", "refinement", "inertia_input"):
         assert getattr(back, name).tobytes() == getattr(state, name).tobytes(), name
     assert back.to_vector().tobytes() == vector.tobytes()
     assert not np.shares_memory(back.q, vector)
@@ -244,6 +245,12 @@ def test_plant_state_vector_round_trip_is_bit_exact():
     assert a.to_vector().tobytes() == b.to_vector().tobytes()
     with pytest.raises(ValueError, match="shape"):
         PlantState.from_vector(vector[:-1], model.n_dof, model.n_links)
+    refinement_index = 1 + 4 * model.n_dof + model.n_links
+    for bad in (-1.0, 0.5, 21.0, float("nan"), float("inf")):
+        hostile = vector.copy()
+        hostile[refinement_index] = bad
+        with pytest.raises(ValueError, match="refinement"):
+            PlantState.from_vector(hostile, model.n_dof, model.n_links)
 
 
 def test_simulate_open_loop_grid_and_held_torque():
@@ -299,3 +306,40 @@ def test_error_control_resolves_torque_reversals_on_the_bare_arm():
     reference = run(IntegratorSettings(max_step=1e-5, error_tol=1e-9))
     error = np.abs(run(IntegratorSettings()) - reference).max()
     assert error <= 3e-3, f"default integrator {error:.3g} from the 10 us reference (measured 1.0e-3)"
+
+
+def test_torque_jump_restart_is_the_equations_of_motion():
+    """A torque jump restarts a from the cached M(q)^-1 B instead of a new evaluation of M, V, g: the restarted
+    acceleration must be the one of the equations of motion under the new torque (forward dynamics at the
+    state), to the Newton tolerance. Measured relative difference ~1e-13."""
+    model = fm.build_model(ArmParameters(n_elements=4, geometry="quadratic"), modes=4)
+    state = initial_state(model, Q_R)
+    for k in range(30):
+        state = advance(model, state, smooth_torque(k * 1e-3), 1e-3)
+    np.testing.assert_allclose(state.inertia_input, np.linalg.solve(fm.mass_matrix(model, state.q),
+                                                                    fm.input_matrix(model)), rtol=1e-9, atol=0)
+    jumped = np.array([300.0, -200.0, 50.0])
+    restarted = state.qdd + state.inertia_input @ (jumped - state.tau)
+    exact = fm.forward_dynamics(model, state.q, state.qd, jumped)
+    error = np.abs(restarted - exact).max() / np.abs(exact).max()
+    print(f"restart from the cached M^-1 B vs forward dynamics: {error:.2e} relative")
+    assert error < 1e-9
+
+
+def test_refinement_carries_over_between_calls():
+    """Where the error control refines, the next advance starts at the refined step instead of retrying the
+    full one: the bare arm under a 2000 N.m torque reversal refines, and the state says by how much; an arm at
+    rest under no torque needs no refinement and stays at 0. The result matches a fresh start from the same
+    state (the carried refinement changes the cost, not the accuracy, beyond the error tolerance)."""
+    model = fm.build_model(ArmParameters(n_elements=2, damping_ratio=0.0))
+    state = initial_state(model, np.concatenate([Q_R, np.zeros(model.n_elastic)]))
+    for k in range(5):
+        state = advance(model, state, np.array([2000.0, 800.0, 200.0]) * (-1) ** k, 1e-3)
+    assert state.refinement[0] >= 1
+    fresh = state.copy()
+    fresh.refinement[:] = 0
+    tau = np.array([2000.0, 800.0, 200.0])
+    carried, restarted = advance(model, state, tau, 1e-3), advance(model, fresh, tau, 1e-3)
+    assert np.abs(carried.q - restarted.q).max() < 1e-5  # a few error_tol (1e-6) per step
+    rest = advance(model, initial_state(model, Q_R), np.zeros(3), 1e-3)
+    assert rest.refinement[0] == 0
