@@ -198,14 +198,27 @@ def _cholesky_solve(low, b, x):
 @numba.njit(cache=True)
 def _step_residual(a_new, q, v, acc, acc_alpha, f, h, coef, damping, stiffness, kernel, work, residual, q_new, v_new):
     """Equations of motion at t_{n+1} as a function of the unknown acceleration a_{n+1}, into residual
-    (q_new, v_new: the configuration and rate they were evaluated at)."""
+    (q_new, v_new: the configuration and rate they were evaluated at). damping and stiffness are the model's:
+    block diagonal over the links' elastic coordinates (``flexarm.model.build_model``)."""
     M, V, G, jo, jt, scratch, active = work
     alpha_m, alpha_f, beta, gamma = coef[0], coef[1], coef[2], coef[3]
-    aa = ((1.0 - alpha_f) * a_new + alpha_f * acc - alpha_m * acc_alpha) / (1.0 - alpha_m)
-    q_new[:] = q + h * v + h * h * ((0.5 - beta) * acc_alpha + beta * aa)
-    v_new[:] = v + h * ((1.0 - gamma) * acc_alpha + gamma * aa)
+    n = q.shape[0]
+    n_links = kernel[0].shape[0]  # kernel[0]: lengths
+    link_dof = (n - n_links) // n_links
+    for k in range(n):  # written out: no temporaries in the innermost loop of the integrator
+        aa = ((1.0 - alpha_f) * a_new[k] + alpha_f * acc[k] - alpha_m * acc_alpha[k]) / (1.0 - alpha_m)
+        q_new[k] = q[k] + h * v[k] + h * h * ((0.5 - beta) * acc_alpha[k] + beta * aa)
+        v_new[k] = v[k] + h * ((1.0 - gamma) * acc_alpha[k] + gamma * aa)
     compute_all_terms(q_new, v_new, *kernel, M, V, G, jo, jt, scratch, active)
-    residual[:] = M @ a_new + V + G + damping @ v_new + stiffness @ q_new - f
+    for k in range(n):
+        r = V[k] + G[k] - f[k]
+        for l in range(n):
+            r += M[k, l] * a_new[l]
+        if k >= n_links:  # D and K are block diagonal: each link's elastic coordinates only
+            start = n_links + ((k - n_links) // link_dof) * link_dof
+            for l in range(start, start + link_dof):
+                r += damping[k, l] * v_new[l] + stiffness[k, l] * q_new[l]
+        residual[k] = r
 
 
 @numba.njit(cache=True)

@@ -631,6 +631,20 @@ def cmd_bench(args) -> int:
             print(f"| {r['n_elements']} | {r['model']} | {r['fixed_interface_modes']} | {r['replay_on_nodal_m']:.2g} | "
                   f"{r['stage1_cpu_s']:.2f} |")
         return 0
+    if args.accuracy:
+        from flexarm.bench import accuracy_benchmark
+
+        result = accuracy_benchmark()
+        if args.json:
+            print(json.dumps(result))
+            return 0
+        print("| n_e | torque step 50 N.m, 0.5 s: nodal / plant | smooth_torque, 4 s: nodal / plant | plant coordinates |")
+        print("|---|---|---|---|")
+        for ne, row in result.items():
+            print(f"| {ne} | {row['nodal_torque_step_0.5s_m']:.2g} / {row['plant_torque_step_0.5s_m']:.2g} m | "
+                  f"{row['nodal_smooth_torque_4s_m']:.2g} / {row['plant_smooth_torque_4s_m']:.2g} m | "
+                  f"{row['plant_modes'] or 'nodal'} |")
+        return 0
     if args.stage1:
         result = stage1_benchmark(repeats=min(args.repeats, 3))
         if args.json:
@@ -707,6 +721,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench = sub.add_parser("bench", help="dynamics and integrator benchmark (medians)")
     bench.add_argument("--repeats", type=int, default=7)
     bench.add_argument("--stage1", action="store_true", help="time the stage-1 trajectory per mesh instead")
+    bench.add_argument("--accuracy", action="store_true", help="tip error of the default integrator at h = 1 ms "
+                       "against the converged nodal model, n_e = 2, 4, 8 (the accuracy behind the step costs)")
     bench.add_argument("--stage1-envelope", action="store_true", help="stage 1 on random arms and motions across "
                        "every axis (--cases, --seed, --workers): convergence rate, time per case, worst errors")
     bench.add_argument("--stage1-reduction", action="store_true", help="what the reduced inversion model costs: "
