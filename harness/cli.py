@@ -568,6 +568,15 @@ def cmd_readme(args) -> int:
     return 0
 
 
+def _print_result(result, as_json: bool, header, rows) -> None:
+    """The raw result as JSON, or its rows as a Markdown table (the README's form)."""
+    if as_json:
+        print(json.dumps(result))
+        return
+    for cells in (header, ["---"] * len(header), *rows):
+        print("| " + " | ".join(str(cell) for cell in cells) + " |")
+
+
 def cmd_bench(args) -> int:
     from flexarm.bench import benchmark, format_benchmark, stage1_benchmark
 
@@ -622,28 +631,20 @@ def cmd_bench(args) -> int:
         from flexarm.envelope import reduction_cost
 
         rows = reduction_cost()
-        if args.json:
-            print(json.dumps(rows))
-            return 0
-        print("| n_e | inversion model | fixed-interface modes | replay on the nodal mesh (m) | stage 1 (s, CPU) |")
-        print("|---|---|---|---|---|")
-        for r in rows:
-            print(f"| {r['n_elements']} | {r['model']} | {r['fixed_interface_modes']} | {r['replay_on_nodal_m']:.2g} | "
-                  f"{r['stage1_cpu_s']:.2f} |")
+        _print_result(rows, args.json, ("n_e", "inversion model", "fixed-interface modes",
+                                        "replay on the nodal mesh (m)", "stage 1 (s, CPU)"),
+                      [(r["n_elements"], r["model"], r["fixed_interface_modes"], f"{r['replay_on_nodal_m']:.2g}",
+                        f"{r['stage1_cpu_s']:.2f}") for r in rows])
         return 0
     if args.accuracy:
         from flexarm.bench import accuracy_benchmark
 
         result = accuracy_benchmark()
-        if args.json:
-            print(json.dumps(result))
-            return 0
-        print("| n_e | torque step 50 N.m, 0.5 s: nodal / plant | smooth_torque, 4 s: nodal / plant | plant coordinates |")
-        print("|---|---|---|---|")
-        for ne, row in result.items():
-            print(f"| {ne} | {row['nodal_torque_step_0.5s_m']:.2g} / {row['plant_torque_step_0.5s_m']:.2g} m | "
-                  f"{row['nodal_smooth_torque_4s_m']:.2g} / {row['plant_smooth_torque_4s_m']:.2g} m | "
-                  f"{row['plant_modes'] or 'nodal'} |")
+        _print_result(result, args.json, ("n_e", "torque step 50 N.m, 0.5 s: nodal / plant",
+                                          "smooth_torque, 4 s: nodal / plant", "plant coordinates"),
+                      [(ne, f"{row['nodal_torque_step_0.5s_m']:.2g} / {row['plant_torque_step_0.5s_m']:.2g} m",
+                        f"{row['nodal_smooth_torque_4s_m']:.2g} / {row['plant_smooth_torque_4s_m']:.2g} m",
+                        row["plant_modes"] or "nodal") for ne, row in result.items()])
         return 0
     if args.stage1:
         result = stage1_benchmark(repeats=min(args.repeats, 3))
