@@ -138,6 +138,9 @@ PLANT = (
             f"Hermite beam elements per link (1 ... {MAX_ELEMENTS})", rule="elements"),
     _scalar("geometry", "String", "parameter", "fixed", "link kinematics: 'linear' (the paper's floating-frame "
             "model) or 'quadratic' (with foreshortening, so rotating links stiffen)", rule="geometry"),
+    _scalar("modal_cutoff", "Real", "parameter", "fixed", "each link keeps its fixed-interface modes below this "
+            "frequency (Craig-Bampton; 150 Hz: 6 coordinates per link from n_e = 3 up, higher is more accurate "
+            "and slower)", "Hz", rule=">0"),
     _scalar("damping_ratio", "Real", "parameter", "fixed",
             "structural damping ratio of the first clamped-free mode of each link, in [0, 1)", "1", rule="[0,1)"),
     _joint("q0", "parameter", "rad", "initial joint angle {i} (at rest)", rule="finite"),

@@ -12,7 +12,7 @@ import numpy as np
 
 import flexarm
 from flexarm.integrator import IntegratorError, PlantState
-from flexarm.model import build_model, plant_modes
+from flexarm.model import PLANT_CUTOFF_HZ, build_model, plant_modes
 from flexarm.params import ArmParameters
 from flexarm.plant import ArmPlant, PlantOutputs
 
@@ -45,7 +45,7 @@ class FlexArmPlant(glue.FlexarmSlave):
     @staticmethod
     def initial_parameters(build) -> dict:
         arm = build["arm"]
-        values = {"q0": [float(v) for v in build["q0"]]}
+        values = {"q0": [float(v) for v in build["q0"]], "modal_cutoff": PLANT_CUTOFF_HZ}
         for name, field in ARM_FIELDS.items():
             value = arm[field]
             if name in ("youngs_modulus", "density"):
@@ -85,8 +85,9 @@ class FlexArmPlant(glue.FlexarmSlave):
 
     def _build(self):
         arm = self._arm()
-        if self._model is None or self._model.params != arm:
-            self._model = build_model(arm, modes=plant_modes(arm))  # reduced where that is faster
+        modes = plant_modes(arm, cutoff_hz=self.parameters["modal_cutoff"])  # reduced where that is faster
+        if self._model is None or self._model.params != arm or self._model.modes != modes:
+            self._model = build_model(arm, modes=modes)
         return arm
 
     # ------------------------------------------------------------------------------------ FMI hooks
@@ -108,7 +109,8 @@ class FlexArmPlant(glue.FlexarmSlave):
             self._plant = ArmPlant(self._model, np.array(self.parameters["q0"], float), time=self._t0)
             self._out = self.pack(self._plant.outputs)
             self._init_error = None
-            self.rep.info(f"initialised: n_dof = {self._model.n_dof}, arm hash {arm.parameter_hash()[:16]}, "
+            self.rep.info(f"initialised: n_dof = {self._model.n_dof} ({self._model.modes or 'nodal'} coordinates "
+                          f"per link), arm hash {arm.parameter_hash()[:16]}, "
                           f"payload {arm.payload_mass} kg, t0 = {self._t0} s")
         except Exception as exc:  # ValueError from ArmParameters / build_model, IntegratorError, ...
             self._init_error = f"initialisation failed: {type(exc).__name__}: {exc}"

@@ -19,14 +19,17 @@ T0, STEP, N_STEPS = -0.5, 1e-3, 120
 TAU = np.array([400.0, -150.0, 30.0])  # N.m: bends every link within 0.12 s
 
 
-@pytest.fixture(scope="module")
-def resources(tmp_path_factory):
-    path = tmp_path_factory.mktemp("plant_resources")
+def _resources(path, arm) -> str:
     config = {"start_time": T0, "stop_time": 12.5, "step_size": STEP, "q0": list(Q0), "duration_s": 12.0,
-              "flexarm_version": flexarm.__version__, "arm": PAPER_ARM.to_dict(), "role": "plant",
+              "flexarm_version": flexarm.__version__, "arm": arm.to_dict(), "role": "plant",
               "slave_class": "FlexArmPlant", "slave_module": "plant"}
     (path / "build.json").write_text(json.dumps(config))
     return str(path)
+
+
+@pytest.fixture(scope="module")
+def resources(tmp_path_factory):
+    return _resources(tmp_path_factory.mktemp("plant_resources"), PAPER_ARM)
 
 
 def run_slave(resources, values: dict) -> np.ndarray:
@@ -47,8 +50,8 @@ def run_slave(resources, values: dict) -> np.ndarray:
     return np.array(slave.get_real([vrs[n] for n in names]))
 
 
-def run_library(arm, q0=Q0) -> np.ndarray:
-    model = build_model(arm)
+def run_library(arm, q0=Q0, modes=None) -> np.ndarray:
+    model = build_model(arm, modes=modes)
     plant = ArmPlant(model, np.array(q0, float), time=T0)
     for _ in range(N_STEPS):
         plant.step(TAU, STEP)
@@ -94,3 +97,29 @@ def test_parameter_changes_the_physics(resources, nominal, values, fields):
     # (length[1] +1 %); 1e-6 is 18x below the smallest, 1e6x above round-off)
     effect = np.max(np.abs(perturbed - nominal))
     assert effect > 1e-6, f"{values}: effect {effect:.3g}"
+
+
+FINE_ARM = PAPER_ARM.replace(n_elements=8, geometry="quadratic")
+
+
+@pytest.fixture(scope="module")
+def fine_mesh_resources(tmp_path_factory):
+    return _resources(tmp_path_factory.mktemp("fine_plant_resources"), FINE_ARM)
+
+
+@pytest.mark.parametrize("cutoff, modes", [(None, 6), (160.0, 7), (100.0, 5), (1e6, None)])
+def test_modal_cutoff_selects_the_plant_coordinates(fine_mesh_resources, cutoff, modes):
+    """modal_cutoff (Hz) sets how many Craig-Bampton coordinates per link the plant keeps (flexarm.model.plant_modes:
+    the tip's two and every fixed-interface mode below it on any link). At n_e = 8 the links' fixed-interface modes
+    are 13.1/14.0/11.6, 36/39/32, 71/76/63, 118/126/104, 177/190/157 Hz: the default 150 Hz keeps 6, 160 Hz 7
+    (link 3's fifth mode, 157 Hz), 100 Hz 5 and 1 MHz the nodal mesh. The slave is then the library plant of that
+    model (round-off: measured 0), and the choice reaches the physics: after 0.12 s 1.4e-8 (7), 2.3e-7 (5) and
+    4.5e-8 (nodal) from 6 coordinates, measured; bound 1e-9, 14x below the smallest (README: 7 coordinates are
+    closer to an independent large-deformation code than 6)."""
+    values = {} if cutoff is None else {"modal_cutoff": cutoff}
+    slave = run_slave(fine_mesh_resources, values)
+    np.testing.assert_allclose(slave, run_library(FINE_ARM, modes=modes), rtol=0, atol=1e-12)
+    if cutoff is not None:
+        effect = np.max(np.abs(slave - run_library(FINE_ARM, modes=6)))
+        print(f"modal_cutoff = {cutoff} Hz ({modes or 'nodal'} coordinates per link): {effect:.3g} from 6")
+        assert effect > 1e-9
