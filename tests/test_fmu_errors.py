@@ -52,6 +52,7 @@ def test_bad_communication_step(built_fmus, h):
 @pytest.mark.parametrize("name,value,kind", [
     ("payload_mass", -1.0, "Real"), ("n_elements", 0, "Integer"), ("length[2]", 0.0, "Real"),
     ("area[1]", -0.001, "Real"), ("youngs_modulus", math.nan, "Real"), ("density", -1.0, "Real"),
+    ("modal_cutoff", 0.0, "Real"), ("modal_cutoff", math.inf, "Real"),
 ])
 def test_bad_plant_parameter(built_fmus, name, value, kind):
     P, pv = _plant(built_fmus, f"bad-{name}", initialise=False)
