@@ -54,8 +54,8 @@ import numpy as np
 
 from .model import Model, compute_all_terms, input_matrix, mass_matrix, new_workspace
 
-
 MAX_HALVINGS = 20  # the error control's smallest step: max_step / 2^20
+
 
 class IntegratorError(RuntimeError):
     """The step could not be taken (Newton did not converge, or the state became non-finite)."""
@@ -97,9 +97,8 @@ class PlantState:
     """Full integrator state: time, q, q', the true acceleration a and the generalized-alpha variable a^, the
     torque a was computed with, how many times the error control had halved the internal step at the end of
     the last advance (the next one starts there, so a stretch that needs refined steps does not retry the full
-    step every call; 0: unrefined) and M(q)^-1 B (the
-    acceleration per unit torque, which restarts a after a torque jump without another evaluation of M, V, g).
-    Plain arrays, so it copies and serialises exactly."""
+    step every call; 0: unrefined) and M(q)^-1 B (the acceleration per unit torque, which restarts a after a
+    torque jump without another evaluation of M, V, g). Plain arrays, so it copies and serialises exactly."""
 
     time: float
     q: np.ndarray

@@ -368,7 +368,7 @@ def _forms(h, q, qd, f0, hq, hqd):
 
 
 @numba.njit(cache=True)
-def _foreshortening_terms(i, f0, q, qd, thetad, h_mass, h_moment, virtual_shape, virtual_h, M, hq, row, hf, bq):
+def _foreshortening_terms(i, f0, q, qd, thetad, h_mass, h_moment, virtual_shape, virtual_h, M, hq, row, hf, bq, bqd):
     """What the quadratic geometry adds to link i's body terms (module docstring): returns (sum m u, sum m u',
     velocity part of sum m u'', sum m (2 x u + u^2), addition to h_theta); fills hq = sum m H q, row (angle-
     elastic inertia), hf (elastic velocity-product forces) and adds sum m (H q)(H q)^T to the elastic block of
@@ -401,21 +401,10 @@ def _foreshortening_terms(i, f0, q, qd, thetad, h_mass, h_moment, virtual_shape,
     centrifugal = thetad * thetad
     coriolis = 2.0 * thetad
     for j in range(virtual_h.shape[1]):
-        qhq_j = 0.0
-        qdhq_j = 0.0
-        qdhqd = 0.0
+        qhq_j, qdhq_j, qdhqd = _forms(virtual_h[i, j], q, qd, f0, bq, bqd)
         w = 0.0
         wd = 0.0
-        for k in range(me):  # bq = B_j q and the three quadratic forms of B_j
-            acc = 0.0
-            acc_d = 0.0
-            for l in range(me):
-                acc += virtual_h[i, j, k, l] * q[f0 + l]
-                acc_d += virtual_h[i, j, k, l] * qd[f0 + l]
-            bq[k] = acc
-            qhq_j += q[f0 + k] * acc
-            qdhq_j += qd[f0 + k] * acc
-            qdhqd += qd[f0 + k] * acc_d
+        for k in range(me):
             w += virtual_shape[i, j, k] * q[f0 + k]
             wd += virtual_shape[i, j, k] * qd[f0 + k]
         u = -0.5 * qhq_j
@@ -455,7 +444,7 @@ def compute_all_terms(q, qd, lengths, mass, first_moment, j0, sbar, sxb, mff, ti
     mq = scratch[0]  # M_ff q_f of the current link
     hq = scratch[1]  # quadratic geometry: Hm q_f (minus the axial row of dS/dq_f)
     row = scratch[2]  # its addition to the angle-elastic inertia row
-    hf = scratch[3]  # its addition to the elastic velocity-product forces (scratch[4:6]: scratch of the sums)
+    hf = scratch[3]  # its addition to the elastic velocity-product forces (scratch[4:6]: the sums' own)
     htq = scratch[6]  # H(L) q_f
     na = 0  # active[:na]: columns where jo or jt can be non-zero
     theta = 0.0
@@ -492,7 +481,7 @@ def compute_all_terms(q, qd, lengths, mass, first_moment, j0, sbar, sxb, mff, ti
             # linear terms (module docstring, "Quadratic geometry").
             sx_add, sxd, sxdd, j_add, hth = _foreshortening_terms(i, f0, q, qd, thetad, h_mass, h_moment,
                                                                   virtual_shape, virtual_h, M, hq, row, hf,
-                                                                  scratch[4])
+                                                                  scratch[4], scratch[5])
             sx += sx_add
             jth += j_add
         rs0 = c * sx - s * sy  # R S (world first moment)

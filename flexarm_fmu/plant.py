@@ -38,6 +38,7 @@ class FlexArmPlant(glue.FlexarmSlave):
         self._tau = self.input_view("tau")
         self._init_error = None
         self._model = None
+        self._model_key = None  # (arm, modal_cutoff) the model was built for
         self._plant = None
         self._t0 = float(self.build["start_time"])
         self._out = self._rest_outputs()
@@ -85,9 +86,10 @@ class FlexArmPlant(glue.FlexarmSlave):
 
     def _build(self):
         arm = self._arm()
-        modes = plant_modes(arm, cutoff_hz=self.parameters["modal_cutoff"])  # reduced where that is faster
-        if self._model is None or self._model.params != arm or self._model.modes != modes:
-            self._model = build_model(arm, modes=modes)
+        key = (arm, self.parameters["modal_cutoff"])
+        if self._model is None or self._model_key != key:  # a state restore reuses the model: no eigensolve
+            self._model = build_model(arm, modes=plant_modes(arm, cutoff_hz=key[1]))  # reduced where faster
+            self._model_key = key
         return arm
 
     # ------------------------------------------------------------------------------------ FMI hooks

@@ -8,9 +8,9 @@ tau(t) = a (1, 0.4, 0.1) sin(pi t) N.m over 4 s.
 
 1. ``speed``: a = 3500 N.m (peak link-1 deflection 5 %), the torque held over each 1 ms step in both codes, one
    thread, n_e = 2, 4, 8, 16 elements per link: wall time of the 4000 steps (median of 3; Exudyn's solver call
-   alone, flexarm's ``advance`` loop, both recording the motion) and the largest joint and tip errors on the 1 ms grid against Exudyn's
-   converged solution of the same mesh (0.1 ms, extrapolated with 0.2 ms: Exudyn converges at first order in h
-   with a held input). flexarm runs the plant's model: quadratic geometry in the coordinates of
+   alone, flexarm's ``advance`` loop, both recording the motion) and the largest joint and tip errors on the 1 ms
+   grid against Exudyn's converged solution of the same mesh (0.1 ms, extrapolated with 0.2 ms: Exudyn converges
+   at first order in h with a held input). flexarm runs the plant's model: quadratic geometry in the coordinates of
    ``flexarm.model.plant_modes``, default integrator.
 2. ``validation``: a = 2100, 3500, 8800 N.m (peak deflection 3, 5, 14 %), the torque continuous in both codes
    (flexarm at 0.25 ms with mid-step sampling, Exudyn at 0.1 ms), n_e = 8: joint and tip errors of the
