@@ -207,3 +207,26 @@ def test_plant_parameters_change_the_built_fmus_physics(built_fmus):
         np.testing.assert_allclose(perturbed, run_library(PAPER_ARM.replace(**fields, second_moments=None), q0),
                                    rtol=0, atol=1e-12, err_msg=str(values))
         assert np.max(np.abs(perturbed - nominal)) > 1e-6, values
+
+
+def test_stage1_cache_is_keyed_on_the_code_that_computes_it(tmp_path, monkeypatch):
+    """A cached trajectory computed by older library code is not reused: editing a module stage 1 runs (the
+    integrator) changes the key, editing one it does not import (the plots) does not."""
+    import shutil
+
+    from flexarm.inversion import InversionSettings
+    from flexarm.reference import CircleTrajectory
+    from harness.build import trajectories
+    from harness.build.sources import LIBRARY, package_dirs
+
+    args = (H.NOMINAL, CircleTrajectory(), InversionSettings())
+    installed = trajectories.stage1_cache_key(*args)
+    copy = Path(shutil.copytree(package_dirs()[LIBRARY], tmp_path / LIBRARY))
+    monkeypatch.setattr(trajectories, "package_dirs", lambda: {LIBRARY: copy})
+    assert trajectories.stage1_cache_key(*args) == installed
+    with open(copy / "plots.py", "a") as f:
+        f.write("\n# edited\n")
+    assert trajectories.stage1_cache_key(*args) == installed
+    with open(copy / "integrator.py", "a") as f:
+        f.write("\n# edited\n")
+    assert trajectories.stage1_cache_key(*args) != installed

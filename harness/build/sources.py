@@ -50,7 +50,13 @@ def _imports(path: Path, package: str) -> set[tuple[str, str]]:
 def vendored_modules(slave_module: str, dirs: dict[str, Path]) -> dict[str, list[str]]:
     """{package: [module names]} that the slave module ``flexarm_fmu.<slave_module>`` needs, itself included,
     and each package's ``__init__``."""
-    wanted = {(FMU_PACKAGE, "__init__"), (FMU_PACKAGE, slave_module)}
+    return module_closure({(FMU_PACKAGE, "__init__"), (FMU_PACKAGE, slave_module)}, dirs)
+
+
+def module_closure(start: set[tuple[str, str]], dirs: dict[str, Path]) -> dict[str, list[str]]:
+    """{package: [module names]}: the (package, module) pairs of ``start`` and every module of ``dirs``' packages
+    that they import, directly or through each other."""
+    wanted = set(start)
     todo = list(wanted)
     while todo:
         package, module = todo.pop()

@@ -1,7 +1,8 @@
 """The stage-1 trajectories a controller FMU bakes in: computed once per arm and circle and cached, or a file.
 
 The cache file is ``<cache>/trajectory-<key>.npz``, key = SHA-256 of the nominal arm's, the circle's and the
-stage-1 settings' parameters, rewritten as a reproducible zip (``np.savez`` stamps the current time) so that the FMU built
+stage-1 settings' parameters and of the library modules stage 1 runs (``flexarm.inversion`` and what it imports:
+an edited integrator or model must not reuse a trajectory the old code computed), rewritten as a reproducible zip (``np.savez`` stamps the current time) so that the FMU built
 from it is byte-identical on every build. The payload family (``payload_family``) caches each member so, and the
 family file under the key of its members' keys.
 """
@@ -20,6 +21,21 @@ from flexarm.reference import CircleTrajectory
 from flexarm.trajectory import load_trajectory, save_family, save_trajectory
 
 from .archive import read_zip, write_zip
+from .sources import LIBRARY, files_hash, module_closure, package_dirs
+
+
+def _stage1_sources_hash() -> str:
+    """SHA-256 of the flexarm modules ``build_trajectory`` runs: flexarm.inversion and its imports."""
+    library = {LIBRARY: package_dirs()[LIBRARY]}
+    modules = module_closure({(LIBRARY, "__init__"), (LIBRARY, "inversion")}, library)[LIBRARY]
+    return files_hash([library[LIBRARY] / f"{m}.py" for m in modules], library[LIBRARY])
+
+
+def stage1_cache_key(nominal: ArmParameters, circle: CircleTrajectory, settings: InversionSettings) -> str:
+    """The cache key of stage 1 for these inputs with the current library sources."""
+    return hashlib.sha256(json.dumps({"arm": nominal.to_dict(), "circle": asdict(circle),
+                                      "settings": asdict(settings), "sources": _stage1_sources_hash()},
+                                     sort_keys=True).encode()).hexdigest()[:16]
 
 
 def stage1_trajectory(nominal: ArmParameters, circle: CircleTrajectory, cache_dir: Path,
@@ -27,9 +43,7 @@ def stage1_trajectory(nominal: ArmParameters, circle: CircleTrajectory, cache_di
     """The file of ``flexarm.inversion.build_trajectory(nominal, circle, settings=settings)``, computed if not
     cached yet."""
     settings = settings or InversionSettings()
-    key = hashlib.sha256(json.dumps({"arm": nominal.to_dict(), "circle": asdict(circle),
-                                     "settings": asdict(settings)}, sort_keys=True).encode()).hexdigest()[:16]
-    path = Path(cache_dir) / f"trajectory-{key}.npz"
+    path = Path(cache_dir) / f"trajectory-{stage1_cache_key(nominal, circle, settings)}.npz"
     if not path.is_file():
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.npz")
