@@ -60,7 +60,8 @@ def test_wheel_installed_outside_the_checkout_builds_and_runs_both_fmus(tmp_path
                                            "[m.__file__ for m in (flexarm, flexarm_fmu, harness)]))"], cwd=work))
     assert all(path.startswith(str(tmp_path / "venv")) for path in where), where
 
-    shutil.copytree(H.CACHE, work / "dist" / "cache")  # the default cache of flexarm build --out dist
+    # The default cache of flexarm build --out dist, without the temporaries of builds running in other workers.
+    shutil.copytree(H.CACHE, work / "dist" / "cache", ignore=shutil.ignore_patterns("*.tmp", "*.*.npz"))
     printed = _run([bin_dir / "flexarm", "build", "--out", "dist"], cwd=work)
     for name in ("FlexArmPlant.fmu", "RobustController.fmu", "FlexArmLoop.ssp"):
         assert (work / "dist" / name).is_file(), printed

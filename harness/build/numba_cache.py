@@ -23,7 +23,7 @@ def warm(staging: Path, staged: dict, cache_dir: Path) -> float:
     pycache = staging / staged["library"] / "__pycache__"
     saved = cache_dir / "numba" / staged["library"]
     if saved.is_dir():
-        shutil.copytree(saved, pycache, dirs_exist_ok=True)
+        shutil.copytree(saved, pycache, dirs_exist_ok=True, ignore=shutil.ignore_patterns("*.tmp"))
     env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
     run = subprocess.run([sys.executable, "-m", "flexarm_fmu.warmup", str(staging), staged["entry"]], env=env,
                          cwd=str(staging), capture_output=True, text=True)
@@ -31,8 +31,10 @@ def warm(staging: Path, staged: dict, cache_dir: Path) -> float:
         raise RuntimeError(f"numba warm-up of {staged['entry']} failed:\n{run.stdout}{run.stderr}")
     saved.mkdir(parents=True, exist_ok=True)
     for f in compiled(staging, staged):
-        if not (saved / f.name).exists():
-            shutil.copy2(f, saved / f.name)
+        if not (saved / f.name).exists():  # atomically: another build may be restoring from saved right now
+            tmp = saved / f".{f.name}.{os.getpid()}.tmp"
+            shutil.copy2(f, tmp)
+            os.replace(tmp, saved / f.name)
     return time.perf_counter() - start
 
 
