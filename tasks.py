@@ -23,7 +23,7 @@ MARKER = VENV / ".installed"
 
 COMMANDS = {
     "demo": [["flexarm", "demo", "--out", "dist"]],
-    "test": [["python", "-m", "pytest", "-q", "-n", "auto", "--dist", "loadfile"]],
+    "test": [["python", "-m", "pytest", "-q", "-n", "auto", "--dist", "worksteal", "--durations=25"]],
     "bench": [["flexarm", "bench"], ["flexarm", "bench", "--stage1"], ["flexarm", "bench", "--fmu"],
               ["flexarm", "bench", "--batch", "16"]],
     "mutants": [["python", "tests/mutants.py", "--jobs", "2", "--json", "dist/mutants.json"]],
