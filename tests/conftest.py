@@ -1,6 +1,13 @@
-"""Shared, expensive fixtures: the paper's stage-1 trajectory and both FMUs, computed once per test session."""
+"""Shared, expensive fixtures: the paper's stage-1 trajectory and both FMUs, computed once per test session.
+
+The suite runs on all cores (pytest-xdist, ``tasks.py test``); the FMU builds are made once per run, not once
+per worker: the first worker to need them builds into a directory all workers share while the others wait on a
+file lock, then load its result (the recipe of pytest-xdist's documentation)."""
+
+import pickle
 
 import pytest
+from filelock import FileLock
 
 import fmuhelp
 from flexarm.control import ControllerSettings
@@ -16,17 +23,31 @@ def paper_trajectory():
     return build_trajectory(PAPER_ARM)
 
 
-@pytest.fixture(scope="session")
-def built_fmus(tmp_path_factory):
-    """Both FMUs built once per session (default settings) into a tmp dir."""
-    return fmuhelp.build(tmp_path_factory.mktemp("fmus"))
+def _once_per_run(tmp_path_factory, worker_id, name, make):
+    """make(directory) once per test run, shared by the xdist workers (module docstring)."""
+    if worker_id == "master":  # not distributed
+        return make(tmp_path_factory.mktemp(name))
+    shared = tmp_path_factory.getbasetemp().parent / name
+    with FileLock(f"{shared}.lock"):
+        result_file = shared.with_suffix(".pickle")
+        if result_file.is_file():
+            return pickle.loads(result_file.read_bytes())
+        result = make(shared)
+        result_file.write_bytes(pickle.dumps(result))
+        return result
 
 
 @pytest.fixture(scope="session")
-def fmi3_fmus(built_fmus, tmp_path_factory):
-    """The FMI 3.0 versions of both FMUs, built once per session after the FMI 2.0 build, whose compiled kernels
+def built_fmus(tmp_path_factory, worker_id):
+    """Both FMUs built once per run (default settings) into a tmp dir."""
+    return _once_per_run(tmp_path_factory, worker_id, "fmus", fmuhelp.build)
+
+
+@pytest.fixture(scope="session")
+def fmi3_fmus(built_fmus, tmp_path_factory, worker_id):
+    """The FMI 3.0 versions of both FMUs, built once per run after the FMI 2.0 build, whose compiled kernels
     they reuse (same cache)."""
-    return fmuhelp.build(tmp_path_factory.mktemp("fmi3"), fmi=3)
+    return _once_per_run(tmp_path_factory, worker_id, "fmi3", lambda directory: fmuhelp.build(directory, fmi=3))
 
 
 @pytest.fixture(scope="session")
