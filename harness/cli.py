@@ -206,7 +206,31 @@ def _variant_metrics(result) -> dict:
             "step_s": result.step, "feedforward_lead_s": result.lead}
 
 
+# The options only one engine reads (argparse dest: flag). The fmu engine runs the FMUs built in dist/ with the
+# default arm and circle; the in-process loop has no FMU start values, master step or coupling.
+ENGINE_OPTIONS = {
+    "fmu": {"step": "--step", "coupling": "--coupling", "fmi": "--fmi", "out": "--out", "set": "--set",
+            "scenario": "--scenario"},
+    "inprocess": {"elements": "--elements", "arm_set": "--arm", "duration": "--duration", "centre": "--centre",
+                  "diameter": "--diameter", "direction": "--direction", "revolutions": "--revolutions",
+                  "start": "--start", "modes": "--modes", "rest": "--rest"},
+}
+
+
+def _check_engine_options(args) -> None:
+    """Refuse options the chosen engine would silently ignore."""
+    defaults = build_parser().parse_args(["simulate"])
+    other = "inprocess" if args.engine == "fmu" else "fmu"
+    given = [flag for dest, flag in ENGINE_OPTIONS[other].items() if getattr(args, dest) != getattr(defaults, dest)]
+    if given:
+        hint = ("it runs the FMUs built in dist/ with the default arm and circle: build others with flexarm build, "
+                "set plant parameters with --set plant.NAME=VALUE" if args.engine == "fmu" else
+                "the in-process loop has no FMU start values, master step or coupling")
+        raise ValueError(f"--engine {args.engine} does not read {', '.join(given)}, only --engine {other} does ({hint})")
+
+
 def cmd_simulate(args) -> int:
+    _check_engine_options(args)
     if args.engine == "fmu":
         return _simulate_fmu(args)
     from flexarm.inversion import build_trajectory

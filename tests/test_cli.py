@@ -1,4 +1,8 @@
-"""The command line: machine-readable output and one-line errors with a non-zero exit."""
+"""The command line: machine-readable output and one-line errors with a non-zero exit.
+
+The fmu-engine tests take the session build (``built_fmus``) only to order it first: their own build of the
+default FMUs into dist/ then finds the stage-1 trajectories and compiled kernels in the shared cache, instead of
+compiling them at the same time as the session build does on another worker."""
 
 import json
 
@@ -52,7 +56,7 @@ def test_trajectory_and_simulate_json_keys(tmp_path, capsys):
     assert len(stage2["joint_error_max_rad"]) == 3 and stage2["tip_error_rms_m"] <= stage2["tip_error_max_m"]
 
 
-def test_fmu_engine_writes_fmpy_results_and_metrics(tmp_path, capsys):
+def test_fmu_engine_writes_fmpy_results_and_metrics(built_fmus, tmp_path, capsys):
     """`flexarm simulate` (engine fmu, the default) runs both FMUs through the fmpy master and writes the
     results in fmpy's CSV convention plus the metrics JSON; the in-process loop gives the same tip errors."""
     from fmpy.util import read_csv
@@ -67,7 +71,7 @@ def test_fmu_engine_writes_fmpy_results_and_metrics(tmp_path, capsys):
     assert 0.04 < metrics["tip_error_max_m"] < 0.06  # the unmodelled payload's deflection (in process: 50.9 mm)
 
 
-def test_fmu_engine_takes_start_values_from_a_scenario_file_and_the_command_line(tmp_path, capsys):
+def test_fmu_engine_takes_start_values_from_a_scenario_file_and_the_command_line(built_fmus, tmp_path, capsys):
     scenario = tmp_path / "scenario.json"
     scenario.write_text(json.dumps({"plant": {"payload_mass": 2.0}, "controller": {"feedback": True}}))
     assert main(["simulate", "--scenario", str(scenario), "--set", "controller.feedback=false", "--json"]) == 0
@@ -77,7 +81,7 @@ def test_fmu_engine_takes_start_values_from_a_scenario_file_and_the_command_line
     assert metrics["tip_error_max_m"] > 1e-2  # feedforward alone with an unmodelled 2 kg payload
 
 
-def test_fmu_engine_start_value_errors_are_one_line(tmp_path, capsys):
+def test_fmu_engine_start_value_errors_are_one_line(built_fmus, tmp_path, capsys):
     assert main(["simulate", "--set", "plant.no_such_parameter=1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "plant has no variable 'no_such_parameter'" in err
@@ -90,6 +94,16 @@ def test_fmu_engine_start_value_errors_are_one_line(tmp_path, capsys):
     bad.write_text("{not json")
     assert main(["simulate", "--scenario", str(bad)]) == 2
     assert "scenario file" in capsys.readouterr().err
+
+
+def test_options_of_the_other_engine_are_refused_in_one_line(capsys):
+    """`simulate --duration 8` runs the built T = 12 s FMUs; it must not report their result as T = 8 s."""
+    assert main(["simulate", "--duration", "8", "--elements", "4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not read --elements, --duration, only --engine inprocess" in err[0], err
+    assert main(["simulate", "--engine", "inprocess", "--set", "plant.damping_ratio=0.02", "--step", "2e-3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "does not read --step, --set, only --engine fmu" in err[0], err
 
 
 def test_interface_prints_the_table_for_n_links(capsys):
