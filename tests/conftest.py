@@ -63,3 +63,13 @@ def reference_loop():
     trajectory = load_trajectory(fmuhelp.paper_trajectory_file(), expected_arm=nominal)
     return simulate_closed_loop(PAPER_ARM, nominal, trajectory, ControllerSettings(), step=1e-3,
                                 t_end=trajectory.t_start + 1.5)
+
+
+SHARED_BUILDS = {"built_fmus", "fmi3_fmus"}
+
+
+def pytest_collection_modifyitems(items):
+    """The tests that use the shared FMU builds first (otherwise in collection order): pytest-xdist's work
+    stealing gives the first worker the front of the list, so the build starts at once while the other worker
+    begins with the tests that need no FMU instead of waiting for it."""
+    items.sort(key=lambda item: not SHARED_BUILDS & set(getattr(item, "fixturenames", ())))
