@@ -1,6 +1,6 @@
 """Compile the numba kernels of a staged FMU into its vendored ``__pycache__`` (run by the build).
 
-    python -m flexarm_fmu.warmup RESOURCES_DIR ENTRY_MODULE
+    python -m flexarm_fmu.warmup RESOURCES_DIR ENTRY_MODULE [MODULES_JSON]
 
 loads the staged FMU the way pythonfmu does (``RESOURCES_DIR`` on ``sys.path``, its entry module imported
 by name), instantiates its slave and runs what a co-simulation
@@ -9,11 +9,14 @@ outputs read first (Jacobi: the controller then predicts the joint state, ``flex
 integrator kernels would otherwise be compiled at a Jacobi master's first step, ~30 s). Every kernel the FMU
 calls is then compiled and cached next to the vendored sources, from where the build ships it (numba's cache is keyed by
 the module's unique name and the sources' mtime, which the build fixes and the FMU pins again at start-up).
+``MODULES_JSON``: where to write the files of every module the run imported (what a portable FMU's bundled
+Python must carry, ``harness.build.portable``).
 """
 
 from __future__ import annotations
 
 import importlib
+import json
 import sys
 import time
 
@@ -60,7 +63,15 @@ def _input_value(variable, k: int, config: dict) -> float:
     return 0.0
 
 
+def imported_files() -> list[str]:
+    """The files of the modules imported so far (extension modules and sources; built-ins have none)."""
+    return sorted({f for f in (getattr(m, "__file__", None) for m in list(sys.modules.values())) if f})
+
+
 if __name__ == "__main__":
-    if len(sys.argv) != 3:
+    if len(sys.argv) not in (3, 4):
         sys.exit(__doc__)
     print(f"warm {sys.argv[2]}: {warm(sys.argv[1], sys.argv[2]):.2f} s")
+    if len(sys.argv) == 4:
+        with open(sys.argv[3], "w", encoding="utf-8") as f:
+            json.dump(imported_files(), f)

@@ -379,16 +379,18 @@ def cmd_build(args) -> int:
         nominal = load_trajectory(args.trajectory).arm
         elements = args.elements if args.elements is not None else (nominal.n_elements or 2)
         plant_arm = nominal.replace(n_elements=elements, payload_mass=args.payload, geometry=args.plant_geometry)
-        build = functools.partial(build_fmus, trajectory=args.trajectory, plant_arm=plant_arm, cache_dir=cache)
+        build = functools.partial(build_fmus, trajectory=args.trajectory, plant_arm=plant_arm, cache_dir=cache,
+                                  portable=args.portable)
     else:
         nominal, circle, settings = arm_and_circle(args)
         if nominal.n_elements < 1:
             raise ValueError(f"--elements {nominal.n_elements} must be >= 1")
         build = functools.partial(build_fmus, nominal=nominal, circle=circle,
                                   plant_arm=nominal.replace(payload_mass=args.payload, geometry=args.plant_geometry), cache_dir=cache,
-                                  settings=settings, payloads=_payload_list(args.payloads))
+                                  settings=settings, payloads=_payload_list(args.payloads), portable=args.portable)
     built = build(args.out)
-    fmi3 = build(Path(args.out) / "fmi3", fmi=3)  # after the FMI 2.0 build: it reuses its compiled kernels
+    # after the FMI 2.0 build: it reuses its compiled kernels; lean (portable FMUs are FMI 2.0 only so far)
+    fmi3 = build(Path(args.out) / "fmi3", fmi=3, portable=False)
     for r in [built[role] for role in interface.ROLES] + [fmi3[role] for role in interface.ROLES]:
         print(f"{r['path']}  guid {r['guid']}  vendored {r['package']}  ({r['seconds']:.1f} s)")
     ssp = write_ssp(built["plant"]["path"], built["controller"]["path"], Path(args.out) / "FlexArmLoop.ssp")
@@ -810,6 +812,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "interpolated between them (default 0,2.5,5)")
     build.add_argument("--cache", metavar="DIR", default=None, help="build cache (trajectories, compiled kernels; "
                        "default OUT/cache)")
+    build.add_argument("--portable", action="store_true",
+                       help="FMI 2.0 FMUs that carry their own Python and run it in a process of their own: they "
+                            "need no Python on the machine and run in any host (about 110 MB each)")
     build.set_defaults(func=cmd_build)
 
     iface = sub.add_parser("interface", help="the FMUs' variables (inputs, outputs, parameters) for n links")

@@ -18,6 +18,7 @@ Per FMU, one module per step:
 from __future__ import annotations
 
 import contextlib
+import json
 import shutil
 import site
 import sys
@@ -35,6 +36,7 @@ from . import fmi3, numba_cache
 from .archive import content_guid, read_zip, write_zip
 from .documentation import documentation
 from .model_description import PLACEHOLDER_GUID, complete
+from .portable import make_portable
 from .shim import install_shim
 from .sources import LIBRARY, library_version, package_dirs
 from .staging import stage
@@ -54,7 +56,7 @@ PLATFORMS = ("linux64",)
 def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTrajectory | None = None, *,
                trajectory=None, plant_arm: ArmParameters | None = None, cache_dir=None, library_dir=None,
                which=ROLES, shim: bool = True, settings=None, fmi: int = 2,
-               payloads=DEFAULT_PAYLOADS) -> dict:
+               payloads=DEFAULT_PAYLOADS, portable: bool = False) -> dict:
     """Build FlexArmPlant.fmu and RobustController.fmu into ``out_dir``.
 
     The controller bakes in the stage-1 trajectory of ``nominal`` (default ``PAPER_ARM`` without payload)
@@ -66,11 +68,14 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     ``fmi``: 2, or 3 for the FMI 3.0 versions (``harness.build.fmi3``; they reuse the kernels an FMI 2.0 build
     of the same sources compiled into ``cache_dir``);
     ``payloads`` (kg): the payload family the controller schedules its feedforward on (``flexarm.payload``),
-    stage 1 solved for each (none beyond the trajectory's own with a given trajectory file).
+    stage 1 solved for each (none beyond the trajectory's own with a given trajectory file); ``portable``: each
+    FMU carries the Python it runs on and runs it out of the host's process (``harness.build.portable``).
 
     Returns {"plant": {...}, "controller": {...}, "trajectory": path, "seconds": s}, each FMU's entry with
     path, guid, package (the vendored library's name), seconds and warm_seconds (numba)."""
     start = time.perf_counter()
+    if portable and fmi != 2:
+        raise ValueError("portable FMUs are built for FMI 2.0 only")
     out_dir = Path(out_dir)
     cache_dir = Path(cache_dir) if cache_dir else out_dir / "cache"
     family = None
@@ -98,13 +103,13 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     result = {"trajectory": trajectory, "payload_family": family}
     for role in which:
         result[role] = _build_one(role, out_dir, {**config, **extra[role]}, dirs, cache_dir,
-                                  (trajectory, family) if role == "controller" else None, shim, fmi)
+                                  (trajectory, family) if role == "controller" else None, shim, fmi, portable)
     result["seconds"] = time.perf_counter() - start
     return result
 
 
 def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Path, trajectories: tuple | None,
-               shim: bool, fmi: int = 2) -> dict:
+               shim: bool, fmi: int = 2, portable: bool = False) -> dict:
     start = time.perf_counter()
     n_links = len(config["arm"]["lengths"])
     with tempfile.TemporaryDirectory(prefix=f"flexarm_fmu_{role}_") as tmp:
@@ -117,7 +122,7 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
             files.append(Path(shutil.copyfile(trajectory, staging / config["trajectory"])))
             if family is not None:
                 files.append(Path(shutil.copyfile(family, staging / config["payload_family"])))
-        files += _host_requirements(staging)
+        files += _host_requirements(staging, portable)
         built_from = (f"Built from flexarm {config['flexarm_version']}, vendored as {staged['library']}; "
                       f"trajectory window [{config['start_time']}, {config['stop_time']}] s, "
                       f"{n_links} links, n_elements = {config['arm']['n_elements']}.")
@@ -127,7 +132,8 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
             with _importing_from(staging, staged):
                 built = fmi3.package(role, staging, staged, files, Path(tmp), out_dir, n_links, built_from, shim)
             return {**built, "seconds": time.perf_counter() - start, "warm_seconds": 0.0}
-        warm_seconds = numba_cache.warm(staging, staged, cache_dir)
+        modules_file = Path(tmp) / "imported.json"
+        warm_seconds = numba_cache.warm(staging, staged, cache_dir, modules_file if portable else None)
         with _importing_from(staging, staged):
             from pythonfmu.builder import FmuBuilder
 
@@ -136,7 +142,9 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         entries = read_zip(fmu)
         identifier = COMPONENTS[role].model_identifier
         md = complete(entries["modelDescription.xml"], role, n_links)
-        shimmed = shim and install_shim(entries, identifier, "linux64", 2, Path(tmp))
+        shimmed = (shim or portable) and install_shim(entries, identifier, "linux64", 2, Path(tmp), portable)
+        if portable:
+            make_portable(entries, identifier, json.loads(modules_file.read_text()), cache_dir, Path(tmp))
         entries["documentation/index.html"] = documentation(md, role, n_links, built_from, shimmed)
         for f in numba_cache.compiled(staging, staged):
             entries[f"resources/{staged['library']}/__pycache__/{f.name}"] = f.read_bytes()
@@ -153,11 +161,15 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
             "warm_seconds": warm_seconds}
 
 
-def _host_requirements(staging: Path) -> list[Path]:
-    """What a host needs besides the FMU: the runtime packages and where the building interpreter had them."""
+def _host_requirements(staging: Path, portable: bool = False) -> list[Path]:
+    """What a host needs besides the FMU: the runtime packages and (lean FMUs) where the building interpreter had
+    them."""
     requirements = staging / "requirements.txt"
-    requirements.write_text("# runtime requirements of the vendored flexarm (pythonfmu is bundled in resources/)\n"
+    carried = "carried in resources/runtime/python" if portable else "pythonfmu is bundled in resources/"
+    requirements.write_text(f"# runtime requirements of the vendored flexarm ({carried})\n"
                             + "".join(f"{p}=={version(p)}\n" for p in ("numpy", "scipy", "numba")))
+    if portable:
+        return [requirements]
     site_dirs = staging / "site_dirs.txt"
     site_dirs.write_text(f"{sys.version_info[0]}.{sys.version_info[1]}\n" + "\n".join(site.getsitepackages()) + "\n")
     return [requirements, site_dirs]

@@ -1,7 +1,7 @@
 """Reproducible zip archives (the FMUs, the cached trajectory) and the FMUs' content-derived GUID.
 
 The same entries always give the same bytes: entries sorted by name, a fixed date, fixed modes (0755 for
-shared libraries, 0644 otherwise), deflated. The GUID is a UUID made of the SHA-256 of the entries, so an
+shared libraries and programs in a bin/ folder, 0644 otherwise), deflated. The GUID is a UUID made of the SHA-256 of the entries, so an
 FMU's GUID changes exactly when its content does.
 """
 
@@ -28,7 +28,7 @@ def write_zip(path: Path, entries: dict[str, bytes]) -> None:
         for name in sorted(entries):
             info = zipfile.ZipInfo(name, FIXED_DATE)
             info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = (0o755 if name.endswith(".so") else 0o644) << 16
+            info.external_attr = (0o755 if name.endswith(".so") or "/bin/" in name else 0o644) << 16
             z.writestr(info, entries[name])
     os.replace(tmp, path)
 

@@ -17,15 +17,17 @@ from pathlib import Path
 CACHE_SUFFIXES = (".nbi", ".nbc")
 
 
-def warm(staging: Path, staged: dict, cache_dir: Path) -> float:
-    """Compile the staged FMU's kernels (restored from / saved to ``cache_dir``); returns the seconds it took."""
+def warm(staging: Path, staged: dict, cache_dir: Path, modules_file: Path | None = None) -> float:
+    """Compile the staged FMU's kernels (restored from / saved to ``cache_dir``); returns the seconds it took.
+    ``modules_file``: where the warm-up writes the files of the modules it imported (JSON list)."""
     start = time.perf_counter()
     pycache = staging / staged["library"] / "__pycache__"
     saved = cache_dir / "numba" / staged["library"]
     if saved.is_dir():
         shutil.copytree(saved, pycache, dirs_exist_ok=True, ignore=shutil.ignore_patterns("*.tmp"))
     env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
-    run = subprocess.run([sys.executable, "-m", "flexarm_fmu.warmup", str(staging), staged["entry"]], env=env,
+    extra = [str(modules_file)] if modules_file else []
+    run = subprocess.run([sys.executable, "-m", "flexarm_fmu.warmup", str(staging), staged["entry"], *extra], env=env,
                          cwd=str(staging), capture_output=True, text=True)
     if run.returncode:
         raise RuntimeError(f"numba warm-up of {staged['entry']} failed:\n{run.stdout}{run.stderr}")

@@ -1,0 +1,183 @@
+"""Portable FMUs (``flexarm build --portable``) where they were not built: the building interpreter, its venv,
+the checkout and the system Python hidden (a mount namespace with tmpfs over those folders, /dev/null over the
+python executables), in a host with no Python (the C hosts), in a Python host of another version with a
+numpy of another major version, and in the building Python, bit-identical to the lean FMUs."""
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import sysconfig
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import fmuhelp as H
+from harness.build import PLATFORMS, STEP_SIZE
+from harness.build.loop_fmu import build_loop_fmu
+from harness.build.portable import PRUNED_PACKAGES, PYTHON_HOME
+
+N_STEPS = 1000  # 1 s of closed loop at 1 ms from -0.5 s
+OTHER_PYTHON = Path.home() / ".pyenv" / "versions" / "3.12.1" / "bin" / "python3.12"
+# the other host's packages: fmpy 0.3.32 needs numpy 2, so the numpy-1 host takes the newest fmpy that runs on it
+OTHER_HOST_PACKAGES = ("fmpy==0.3.22", "numpy==1.26.4")
+HOST_SCRIPT = Path(__file__).parent / "fmu_host" / "fmpy_host.py"
+
+
+def hidden_paths() -> list[Path]:
+    """What a machine without this build has not: the building interpreter, the venv, the checkout and the
+    system Python's libraries."""
+    candidates = [Path(sys.base_prefix), Path(sys.prefix), H.ROOT, *Path("/usr/lib").glob("python3*"),
+                  *Path("/usr/local/lib").glob("python3*")]
+    found = {p.resolve() for p in candidates if p.is_dir()}
+    return sorted(p for p in found if not any(q in p.parents for q in found))  # a hidden folder hides its own
+
+
+def run_hidden(command: list[str], hide: list[Path], env: dict | None = None, timeout: float = 300):
+    """``command`` in a mount namespace where every folder of ``hide`` is an empty tmpfs and the system's
+    python executables are /dev/null (root and unshare needed; the test is skipped without them)."""
+    if os.geteuid() != 0 or shutil.which("unshare") is None:
+        pytest.skip("hiding the build environment needs root and unshare (a mount namespace)")
+    probe = subprocess.run(["unshare", "-m", "true"], capture_output=True, text=True)
+    if probe.returncode:
+        pytest.skip(f"unshare -m does not work here: {probe.stderr.strip()}")
+    mounts = [f"mount -t tmpfs none '{p}'" for p in hide]
+    mounts += [f"mount --bind /dev/null '{p}'" for p in sorted(Path("/usr/bin").glob("python3*")) if p.is_file()]
+    script = " && ".join(mounts + ['exec "$@"'])
+    return subprocess.run(["unshare", "-m", "sh", "-c", script, "hidden", *command], capture_output=True,
+                          text=True, timeout=timeout, env=env)
+
+
+@pytest.fixture(scope="module")
+def portable(tmp_path_factory):
+    """The portable plant, controller and loop FMU of the paper scenario (the shared cache: same kernels and
+    trajectory as the session's lean build)."""
+    out = tmp_path_factory.mktemp("portable")
+    built = H.build(out, portable=True)
+    built["loop"] = build_loop_fmu(out, built["plant"]["path"], built["controller"]["path"], 3, STEP_SIZE, PLATFORMS)
+    return built
+
+
+@pytest.fixture(scope="module")
+def lean_final(built_fmus):
+    """Final q[1..3], tip of the fmpy Gauss-Seidel loop of the lean FMUs (the session build) after N_STEPS."""
+    r = H.closed_loop(built_fmus["plant"]["path"], built_fmus["controller"]["path"], N_STEPS)
+    return np.array(list(r["q"][-1, :3]) + list(r["tip"][-1]))
+
+
+def _final(stdout: str) -> np.ndarray:
+    return np.array([float(v) for v in stdout.split("FINAL")[1].split()[:5]])
+
+
+def test_portable_fmus_carry_what_they_run_and_nothing_of_the_build_machine(portable):
+    """The bundle: libpython, the standard library and the imported packages; no tests, headers, stubs or
+    unused scipy subpackages; no path of the building machine (the lean FMU's site_dirs.txt is gone)."""
+    for role in ("plant", "controller"):
+        with zipfile.ZipFile(portable[role]["path"]) as z:
+            names = z.namelist()
+            size = os.path.getsize(portable[role]["path"])
+        print(f"\n{role}: {size / 1e6:.1f} MB zipped, {len(names)} files")
+        site = f"{PYTHON_HOME}/lib/python{sys.version_info[0]}.{sys.version_info[1]}/site-packages"
+        assert f"{PYTHON_HOME}/lib/{sysconfig.get_config_var('INSTSONAME')}" in names
+        for package in ("numpy", "numba", "llvmlite", "scipy"):
+            assert f"{site}/{package}/__init__.py" in names, package
+        assert not [n for n in names if "/tests/" in n or n.endswith((".h", ".pyi", ".pxd", ".c"))]
+        for package in PRUNED_PACKAGES:
+            subpackages = {n.split("/")[len(site.split("/")) + 1] for n in names if n.startswith(f"{site}/{package}/")
+                           and n.count("/") > len(site.split("/")) + 1}
+            assert "linalg" in subpackages and "sparse" not in subpackages and "signal" not in subpackages, subpackages
+        assert "resources/site_dirs.txt" not in names
+        assert "resources/requirements.txt" in names
+        with zipfile.ZipFile(portable[role]["path"]) as z:
+            config = z.read("resources/build.json").decode()
+        assert sys.prefix not in config and str(H.ROOT) not in config
+
+
+def test_c_host_runs_the_portable_pair_with_the_build_environment_hidden(portable, lean_final, tmp_path):
+    """No Python in the host, none on the (visible) machine: the loop equals the lean FMUs' fmpy loop bit for bit."""
+    exe = H.compile_c_host(tmp_path / "host")
+    plant = H.copy_unzipped(portable["plant"]["path"], tmp_path / "plant")
+    ctrl = H.copy_unzipped(portable["controller"]["path"], tmp_path / "ctrl")
+    run = run_hidden(["env", "-i", "PATH=/usr/bin:/bin", str(exe), str(plant), str(ctrl), str(N_STEPS), "0.001",
+                      "-0.5"], hidden_paths())
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert f"OK {N_STEPS} steps" in run.stdout
+    assert np.array_equal(_final(run.stdout), lean_final), (_final(run.stdout), lean_final)
+
+
+def test_c_host_runs_the_portable_loop_fmu_with_the_build_environment_hidden(portable, lean_final, tmp_path):
+    """FlexArmLoop.fmu of portable FMUs (the container's C runtime loads their proxies): the same loop."""
+    exe = H.compile_c_host(tmp_path / "host")
+    loop = H.copy_unzipped(portable["loop"], tmp_path / "loop")
+    run = run_hidden(["env", "-i", "PATH=/usr/bin:/bin", str(exe), "--loop", str(loop), str(N_STEPS), "0.001",
+                      "-0.5"], hidden_paths())
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert np.array_equal(_final(run.stdout), lean_final), (_final(run.stdout), lean_final)
+
+
+@pytest.fixture(scope="module")
+def other_python(tmp_path_factory):
+    """A venv of Python 3.12 with fmpy and numpy 1 (the build's numpy is 2), kept in the user's cache."""
+    if not OTHER_PYTHON.is_file():
+        pytest.skip(f"{OTHER_PYTHON} is not installed (pyenv 3.12.1)")
+    venv = Path.home() / ".cache" / "flexarm-fmu" / ("host-py312-" + "-".join(OTHER_HOST_PACKAGES).replace("==", ""))
+    python = venv / "bin" / "python"
+    if not python.is_file():
+        subprocess.run([str(OTHER_PYTHON), "-m", "venv", str(venv)], check=True)
+        install = subprocess.run([str(python), "-m", "pip", "install", "--quiet", *OTHER_HOST_PACKAGES],
+                                 capture_output=True, text=True)
+        if install.returncode:
+            shutil.rmtree(venv)
+            pytest.skip(f"cannot install {OTHER_HOST_PACKAGES} for Python 3.12: {install.stderr.strip()[-300:]}")
+    return python
+
+
+def test_python_312_host_with_numpy_1_runs_the_portable_pair_hidden(portable, lean_final, other_python, tmp_path):
+    """fmpy on Python 3.12 with numpy 1.26 imported: the FMUs' Python 3.11 and numpy 2 run beside it, in their
+    own processes; the build's interpreter, venv and checkout are hidden. The loop equals the lean one exactly."""
+    plant = H.copy_unzipped(portable["plant"]["path"], tmp_path / "plant")
+    ctrl = H.copy_unzipped(portable["controller"]["path"], tmp_path / "ctrl")
+    host_script = tmp_path / HOST_SCRIPT.name
+    shutil.copyfile(HOST_SCRIPT, host_script)
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
+    run = run_hidden([str(other_python), str(host_script), str(plant), str(ctrl), str(N_STEPS), "0.001", "-0.5"],
+                     hidden_paths(), env=env)
+    assert run.returncode == 0, run.stdout + run.stderr
+    report = json.loads(run.stdout.strip().splitlines()[-1])
+    assert report["python"].startswith("3.12") and report["numpy"].startswith("1."), report
+    assert np.array_equal(np.array(report["final"]), lean_final), (report, lean_final)
+
+
+def _children(pid: int) -> list[int]:
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def test_a_dead_runtime_gives_an_error_with_its_cause_and_the_host_goes_on(portable):
+    """The runtime process killed under a running instance: the next call returns fmi2Error with a log line
+    naming the signal, later calls too, and freeing the instance returns; the host process is unharmed."""
+    before = set(_children(os.getpid()))
+    P, pv, _ = H.slave(portable["plant"]["path"], "plant")
+    H.init(P, -0.5, 1.0)
+    P.doStep(-0.5, 1e-3)
+    runtimes = set(_children(os.getpid())) - before
+    assert len(runtimes) == 1, runtimes
+    os.kill(runtimes.pop(), signal.SIGKILL)
+    H.LOG.clear()
+    for _ in range(2):
+        with pytest.raises(Exception, match="fmi2DoStep failed with status 3"):
+            P.doStep(-0.499, 1e-3)
+    messages = [m for *_, m in H.LOG]
+    assert any("runtime process" in m and "killed by signal 9" in m for m in messages), messages
+    assert any("ended earlier" in m for m in messages), messages
+    P.freeInstance()
