@@ -13,6 +13,9 @@
 
 The FMI overhead is ``fmu - physics - control``: the master's calls, pythonfmu's C++/Python crossing and
 the slaves' FMI glue. Every figure is the median over the repeats; fractions and ratios are of medians.
+
+``portable_benchmark`` sets lean FMUs against portable ones (``flexarm build --portable``): sizes, cold and
+warm instantiation, and the loop's cost per step.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from flexarm.params import ArmParameters
 from flexarm.plant import ArmPlant
 from flexarm.simulate import simulate_closed_loop
 from flexarm.trajectory import load_trajectory
+from flexarm_fmu import interface
 from flexarm_fmu.runtime import read_build_config
 
 from .closed_loop import fmu_loop, loop_trace
@@ -117,3 +121,87 @@ def format_loop_benchmark(result: dict) -> str:
             f"  per step {s['fmu']:.0f} us = physics {s['physics']:.0f} us ({100 * f['physics']:.0f} %) + control "
             f"{s['control']:.0f} us ({100 * f['control']:.0f} %) + FMI overhead {s['fmi_overhead']:.0f} us "
             f"({100 * f['fmi_overhead']:.0f} %)" + in_process)
+
+
+def _instantiated(fmu: str, directory: str, name: str):
+    """An fmpy slave of the FMU extracted in ``directory``, instantiated, set up and initialised at its
+    DefaultExperiment start."""
+    from fmpy import read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    from .master import fmi_log
+
+    md = read_model_description(directory)
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=directory, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName=name)
+    slave.instantiate(callbacks=fmi_log().callbacks)
+    start = float(md.defaultExperiment.startTime)
+    slave.setupExperiment(startTime=start)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    return slave, md, start
+
+
+def portable_benchmark(fmus: dict[str, tuple[str, str]], repeats: int = 3, steps: int = 2000) -> dict:
+    """Lean against portable FMUs (``fmus``: {"lean": (plant, controller), "portable": (...)}), in one process
+    and interleaved ``repeats`` times: zip sizes; cold instantiation (a fresh extraction, instantiate to the
+    end of initialisation, both FMUs); warm instantiation (a second instance of each in the same extraction);
+    the Gauss-Seidel loop's wall time per step over ``steps`` steps (fmpy's FMI calls, as a master makes them).
+    Medians over the repeats; ``ratio``: portable / lean of the medians."""
+    roles = interface.ROLES
+    samples = {kind: {"cold_s": [], "warm_s": [], "step_us": []} for kind in fmus}
+    for _ in range(repeats):
+        for kind, pair in fmus.items():
+            with tempfile.TemporaryDirectory(prefix=f"flexarm_{kind}_") as tmp:
+                dirs = [extract(fmu, unzipdir=f"{tmp}/{role}") for fmu, role in zip(pair, roles)]
+                wall = time.perf_counter()
+                slaves = [_instantiated(fmu, d, role) for fmu, d, role in zip(pair, dirs, roles)]
+                samples[kind]["cold_s"].append(time.perf_counter() - wall)
+                wall = time.perf_counter()
+                again = [_instantiated(fmu, d, role + "2") for fmu, d, role in zip(pair, dirs, roles)]
+                samples[kind]["warm_s"].append(time.perf_counter() - wall)
+                for slave, _md, _t in again:
+                    slave.terminate()
+                    slave.freeInstance()
+                samples[kind]["step_us"].append(_gauss_seidel_wall(slaves, steps) / steps * 1e6)
+                for slave, _md, _t in slaves:
+                    slave.terminate()
+                    slave.freeInstance()
+    median = {kind: {k: float(np.median(v)) for k, v in s.items()} for kind, s in samples.items()}
+    sizes = {kind: {role: Path(fmu).stat().st_size for fmu, role in zip(pair, roles)} for kind, pair in fmus.items()}
+    return {"repeats": repeats, "steps": steps, "size_bytes": sizes, "median": median, "samples": samples,
+            "ratio": {k: median["portable"][k] / median["lean"][k] for k in median["lean"]}}
+
+
+def _gauss_seidel_wall(slaves, steps: int) -> float:
+    """Seconds of ``steps`` Gauss-Seidel steps of the initialised plant and controller slaves at STEP."""
+    (plant, pmd, t0), (controller, cmd, _) = slaves
+    pv = {v.name: v.valueReference for v in pmd.modelVariables}
+    cv = {v.name: v.valueReference for v in cmd.modelVariables}
+    state = [n for n in pv if n.startswith(("q[", "dq[")) and n in cv]
+    torques = [n for n in cv if n.startswith("tau[") and n in pv]
+    p_state, c_state = [pv[n] for n in state], [cv[n] for n in state]
+    c_tau, p_tau = [cv[n] for n in torques], [pv[n] for n in torques]
+    wall = time.perf_counter()
+    for k in range(steps):
+        controller.setReal(c_state, plant.getReal(p_state))
+        plant.setReal(p_tau, controller.getReal(c_tau))
+        plant.doStep(t0 + k * STEP, STEP)
+        controller.doStep(t0 + k * STEP, STEP)
+    return time.perf_counter() - wall
+
+
+def format_portable_benchmark(result: dict) -> str:
+    m, r, size = result["median"], result["ratio"], result["size_bytes"]
+    rows = [f"lean vs portable FMUs (median of {result['repeats']}, {result['steps']} Gauss-Seidel steps at 1 ms):",
+            "| | lean | portable | portable / lean |", "|---|---|---|---|"]
+    for role in ("plant", "controller"):
+        rows.append(f"| {role} zip | {size['lean'][role] / 1e6:.1f} MB | {size['portable'][role] / 1e6:.1f} MB | "
+                    f"{size['portable'][role] / size['lean'][role]:.0f} |")
+    rows.append(f"| cold instantiation, both | {m['lean']['cold_s']:.2f} s | {m['portable']['cold_s']:.2f} s | "
+                f"{r['cold_s']:.2f} |")
+    rows.append(f"| warm instantiation, both | {m['lean']['warm_s']:.2f} s | {m['portable']['warm_s']:.2f} s | "
+                f"{r['warm_s']:.2f} |")
+    rows.append(f"| closed loop per step | {m['lean']['step_us']:.0f} us | {m['portable']['step_us']:.0f} us | "
+                f"{r['step_us']:.2f} |")
+    return "\n".join(rows)

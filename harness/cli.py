@@ -640,6 +640,19 @@ def cmd_bench(args) -> int:
             f"{r['rss_first_b'] / 2**20:.1f} -> {r['rss_last_b'] / 2**20:.1f} MiB, "
             f"{r['growth_per_cycle_b'] / 1024:.2f} KiB per cycle after cycle {r['warmup']}" for r in results))
         return 0
+    if args.portable:
+        import tempfile
+
+        from .bench import format_portable_benchmark, portable_benchmark
+        from .build import build_fmus
+
+        with tempfile.TemporaryDirectory(prefix="flexarm_portable_") as tmp:  # the lean ones are dist/'s
+            built = build_fmus(tmp, cache_dir=Path(DIST) / "cache", portable=True)
+            result = portable_benchmark({"lean": _fmus(), "portable": (str(built["plant"]["path"]),
+                                                                      str(built["controller"]["path"]))},
+                                        repeats=min(args.repeats, 5))
+        print(json.dumps(result) if args.json else format_portable_benchmark(result))
+        return 0
     if args.fmu:
         from .bench import format_loop_benchmark, loop_benchmark
 
@@ -760,6 +773,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "core each (default 1)")
     bench.add_argument("--batch", type=int, metavar="N", default=0, help="time N batch runs through the FMUs on "
                        "1 and on 2 Dask workers instead")
+    bench.add_argument("--portable", action="store_true", help="portable FMUs (build --portable) against the "
+                       "lean ones: zip sizes, cold and warm instantiation, closed-loop cost per step")
     bench.add_argument("--fmu", action="store_true", help="time the closed loop through the built FMUs "
                        "(dist/) and split it into FMI overhead, physics and control")
     bench.add_argument("--elements", type=int, metavar="N", help="--fmu: the plant FMU's n_elements (default: as "

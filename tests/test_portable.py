@@ -4,6 +4,7 @@ python executables), in a host with no Python (the C hosts), in a Python host of
 numpy of another major version, and in the building Python, bit-identical to the lean FMUs."""
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -181,3 +182,39 @@ def test_a_dead_runtime_gives_an_error_with_its_cause_and_the_host_goes_on(porta
     assert any("runtime process" in m and "killed by signal 9" in m for m in messages), messages
     assert any("ended earlier" in m for m in messages), messages
     P.freeInstance()
+
+
+def test_lean_fmu_names_the_missing_module_with_an_error_in_a_host_without_the_packages(built_fmus, tmp_path):
+    """A lean FMU where the build's interpreter is there but its venv is not (numpy, numba, scipy missing): one
+    fmi2Error line naming the module and what to install instead of pythonfmu's fatal traceback; the host exits
+    normally."""
+    exe = H.compile_c_host(tmp_path / "host")
+    plant = H.copy_unzipped(built_fmus["plant"]["path"], tmp_path / "plant")
+    ctrl = H.copy_unzipped(built_fmus["controller"]["path"], tmp_path / "ctrl")
+    run = run_hidden(["env", "-i", "PATH=/usr/bin:/bin", str(exe), str(plant), str(ctrl), "10", "0.001", "-0.5"],
+                     [Path(sys.prefix).resolve()])
+    assert run.returncode == 1, run.stdout + run.stderr  # the host's own exit after fmi2Instantiate returned NULL
+    logs = [line for line in run.stdout.splitlines() if line.startswith("  [log plant")]
+    assert len(logs) == 1, run.stdout
+    expected = (re.escape(f"  [log plant status=3 logStatusError] fmi2Instantiate: the host's Python "
+                          f"{sys.version.split()[0]} has no module '") + "(numba|numpy|scipy)" +
+                re.escape("', which this FMU needs: install the packages of resources/requirements.txt (built with "
+                          f"Python {sys.version_info[0]}.{sys.version_info[1]}), or build the FMU with `flexarm build "
+                          "--portable`, which carries its own Python"))
+    assert re.fullmatch(expected, logs[0]), logs[0]
+
+
+def test_lean_fmu_refuses_a_python_host_of_another_version_with_an_error(built_fmus, other_python, tmp_path):
+    """The lean FMU's binary is compiled against the build's Python ABI: in a Python 3.12 host it refuses to
+    instantiate with an fmi2Error saying so (and what to do) instead of running on the wrong structures."""
+    plant = H.copy_unzipped(built_fmus["plant"]["path"], tmp_path / "plant")
+    code = ("import sys\nfrom fmpy import read_model_description\nfrom fmpy.fmi2 import FMU2Slave\n"
+            "md = read_model_description(sys.argv[1])\n"
+            "s = FMU2Slave(guid=md.guid, unzipDirectory=sys.argv[1], modelIdentifier=md.coSimulation.modelIdentifier,"
+            " instanceName='plant')\n"
+            "try:\n    s.instantiate(loggingOn=True)\nexcept Exception as e:\n    print('REFUSED', e)\n")
+    run = subprocess.run([str(other_python), "-c", code, str(plant)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "REFUSED" in run.stdout, run.stdout + run.stderr
+    assert (f"this FMU was built for Python {sys.version_info[0]}.{sys.version_info[1]} and the host runs Python 3.12"
+            in run.stdout + run.stderr), run.stdout + run.stderr

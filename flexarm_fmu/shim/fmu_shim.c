@@ -19,6 +19,10 @@
  *   4. runs the wrapper with logging always on, so that the worst status is seen even when the host switched
  *      logging off, and forwards to the host's logger what it asked for: everything with logging on, warnings
  *      and worse with logging off (log categories are not filtered).
+ *   5. says what a host lacks as an fmi2Error, never a crash or an fmi2Fatal: no libpython to load, a Python
+ *      host of another X.Y than the build's (whose ABI the wrapper was compiled against: refused before the
+ *      wrapper is loaded), a module the slave needs that the host's Python lacks (pythonfmu's fatal
+ *      ImportError traceback is replaced by one line naming the module and what to install).
  */
 #include "shim_python.h"
 #include "fmi2Functions.h"
@@ -30,6 +34,8 @@ typedef struct {
     fmi2Status worst;
     int dead;                          /* a call returned fmi2Fatal: pythonfmu already released the Python object */
     int logging_on;                    /* the host's fmi2Instantiate / fmi2SetDebugLogging choice */
+    int instantiating;                 /* inside the real fmi2Instantiate */
+    char missing[128];                 /* the module whose import failed while instantiating ("": none) */
     char name[256];                    /* instance name, for the shim's own log lines */
     StateSet states;                   /* the FMU state handles this instance created and has not freed */
 } W;
@@ -38,9 +44,15 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Statu
                         fmi2String msg, ...) {
     W *w = (W *)env;
     if (st > w->worst) w->worst = st;
-    if (!w->orig.logger || (!w->logging_on && st < fmi2Warning)) return;
     char buf[8192];
     va_list ap; va_start(ap, msg); vsnprintf(buf, sizeof buf, msg ? msg : "", ap); va_end(ap);
+    const char *missing = w->instantiating && st == fmi2Fatal ? strstr(buf, "No module named '") : NULL;
+    if (missing) {                     /* said once, as an fmi2Error, by fmi2Instantiate (item 5) */
+        missing += strlen("No module named '");
+        snprintf(w->missing, sizeof w->missing, "%.*s", (int)strcspn(missing, "'\\"), missing);
+        return;
+    }
+    if (!w->orig.logger || (!w->logging_on && st < fmi2Warning)) return;
     w->orig.logger(w->orig.componentEnvironment, inst, st, cat, "%s", buf);
 }
 
@@ -98,7 +110,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     }
     if (!f) f = (fmi2InstantiateTYPE *)shim_sym("fmi2Instantiate");
     if (!f) {
-        functions->logger(functions->componentEnvironment, name, fmi2Fatal, "logStatusFatal", "%s", g_err);
+        functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError", "%s", g_err);
         return NULL;
     }
     W *w = calloc(1, sizeof *w);
@@ -109,8 +121,20 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     w->cb.componentEnvironment = w;
     w->logging_on = loggingOn != fmi2False;
     snprintf(w->name, sizeof w->name, "%s", name);
+    w->instantiating = 1;
     w->real = f(name, fmuType, guid, resources, &w->cb, visible, fmi2True);
-    if (!w->real) { free(w); return NULL; }
+    w->instantiating = 0;
+    if (!w->real) {
+        if (w->missing[0]) {
+            const char *(*get_version)(void) = (const char *(*)(void))pysym("Py_GetVersion");
+            functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
+                              "fmi2Instantiate: the host's Python %.6s has no module '%s', which this FMU needs: "
+                              "install the packages of resources/requirements.txt (built with Python %s), or "
+                              PORTABLE_ADVICE, get_version ? get_version() : "?", w->missing, BUILD_PYTHON);
+        }
+        free(w);
+        return NULL;
+    }
     return (fmi2Component)w;
 }
 

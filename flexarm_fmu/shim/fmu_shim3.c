@@ -136,7 +136,7 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(
     }
     if (!f) f = (fmi3InstantiateCoSimulationTYPE *)shim_sym("fmi3InstantiateCoSimulation");
     if (!f) {
-        if (logMessage) logMessage(instanceEnvironment, fmi3Fatal, "logStatusFatal", g_err);
+        if (logMessage) logMessage(instanceEnvironment, fmi3Error, "logStatusError", g_err);
         return NULL;
     }
     W *w = calloc(1, sizeof *w);

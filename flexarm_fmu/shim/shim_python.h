@@ -57,6 +57,10 @@
 #ifndef LIBPYTHON_SONAME
 #define LIBPYTHON_SONAME "libpython3.so"
 #endif
+#ifndef BUILD_PYTHON
+#define BUILD_PYTHON ""                       /* "X.Y" of the building interpreter */
+#endif
+#define PORTABLE_ADVICE "build the FMU with `flexarm build --portable`, which carries its own Python"
 
 static void *g_real = NULL;
 static char g_err[2048] = "";
@@ -95,7 +99,19 @@ static int start_python(void) {
         snprintf(g_err, sizeof g_err, "fmu_shim: Py_IsInitialized not found after loading libpython");
         return -1;
     }
-    if (is_init()) return 0;               /* a Python process or a host that embeds Python: not ours */
+    if (is_init()) {                       /* a Python process or a host that embeds Python: not ours */
+        /* the wrapper is compiled against BUILD_PYTHON's ABI: another X.Y would run it on wrong structures */
+        const char *(*get_version)(void) = (const char *(*)(void))pysym("Py_GetVersion");
+        const char *v = get_version ? get_version() : "";
+        size_t n = strlen(BUILD_PYTHON);
+        if (n && (strncmp(v, BUILD_PYTHON, n) != 0 || (v[n] >= '0' && v[n] <= '9'))) {
+            snprintf(g_err, sizeof g_err, "fmu_shim: this FMU was built for Python %s and the host runs Python %.20s; "
+                     "run it from a Python %s host with the packages of resources/requirements.txt, or "
+                     PORTABLE_ADVICE, BUILD_PYTHON, v, BUILD_PYTHON);
+            return -1;
+        }
+        return 0;
+    }
     void (*set_name)(const wchar_t *) = (void (*)(const wchar_t *))pysym("Py_SetProgramName");
     void (*init_ex)(int) = (void (*)(int))pysym("Py_InitializeEx");
     py_ptr_void save = (py_ptr_void)pysym("PyEval_SaveThread");
@@ -120,7 +136,8 @@ static void load_all(void) {
         for (int i = 0; i < 3 && !py; i++)
             if (cands[i] && cands[i][0]) py = dlopen(cands[i], RTLD_NOW | RTLD_GLOBAL);
         if (!py) {
-            snprintf(g_err, sizeof g_err, "fmu_shim: cannot load libpython (%s): %s", LIBPYTHON_PATH, dlerror());
+            snprintf(g_err, sizeof g_err, "fmu_shim: cannot load libpython (%s): %s; this FMU needs Python %s with the "
+                     "packages of resources/requirements.txt, or " PORTABLE_ADVICE, LIBPYTHON_PATH, dlerror(), BUILD_PYTHON);
             return;
         }
         /* We are about to be the ones who start Python (start_python() below). Without PYTHONHOME the

@@ -145,7 +145,7 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         shimmed = (shim or portable) and install_shim(entries, identifier, "linux64", 2, Path(tmp), portable)
         if portable:
             make_portable(entries, identifier, json.loads(modules_file.read_text()), cache_dir, Path(tmp))
-        entries["documentation/index.html"] = documentation(md, role, n_links, built_from, shimmed)
+        entries["documentation/index.html"] = documentation(md, role, n_links, built_from, shimmed, portable)
         for f in numba_cache.compiled(staging, staged):
             entries[f"resources/{staged['library']}/__pycache__/{f.name}"] = f.read_bytes()
         for name in [n for n in entries if n.startswith("binaries/") and n.split("/")[1] not in PLATFORMS]:

@@ -4,6 +4,7 @@ its model description) and what a host needs to run it."""
 from __future__ import annotations
 
 import html
+import sys
 from xml.etree import ElementTree as ET
 
 from flexarm_fmu import interface
@@ -33,12 +34,21 @@ SHIM = {True: ("<p>The binary is a shim that loads libpython (with global symbol
         False: ("<p>Built without the libpython shim (no gcc at build time): a non-Python host must load libpython "
                 "with global symbols first (e.g. LD_PRELOAD).</p>\n")}
 
+PORTABLE = ("<p>Portable FMU: it carries Python {python} (libpython, the standard library and the packages listed in "
+            "resources/requirements.txt) in resources/runtime/python and runs it in a process of its own "
+            "(resources/runtime/bin/fmu-server, started by the binary at instantiation and connected to it by a "
+            "socket pair): the host needs no Python, and a Python host of any version keeps its own interpreter "
+            "and packages. If that process dies, calls return fmi2Error with its exit status or signal in the "
+            "log.</p>\n")
+
 PAPER_REFERENCE = ("Stable-inversion robust control of planar flexible-link manipulators: stage 1 (stable "
                    "inversion, Eqs. 1-7) and stage 2 (robust law Eq. 8, gains Eq. 30); arm of Table 1.")
 
 
-def documentation(md: bytes, role: str, n_links: int, built_from: str, shimmed: bool) -> bytes:
-    """The page of an FMU with model description ``md``; ``shimmed``: its binary is the libpython shim."""
+def documentation(md: bytes, role: str, n_links: int, built_from: str, shimmed: bool, portable: bool = False) -> bytes:
+    """The page of an FMU with model description ``md``; ``shimmed``: its binary is the libpython shim;
+    ``portable``: it carries its Python (``harness.build.portable``)."""
+    python = "%d.%d" % sys.version_info[:2]
     root = ET.fromstring(md)
     name = root.find("CoSimulation").get("modelIdentifier")
     fmi3 = root.get("fmiVersion") == "3.0"  # FMI 3.0 keeps the start on the variable element itself
@@ -54,7 +64,10 @@ def documentation(md: bytes, role: str, n_links: int, built_from: str, shimmed: 
             f"<p>Reference: {html.escape(PAPER_REFERENCE)}</p>\n" + (MASTERS if role == "controller" else "") +
             "<table border=\"1\"><tr><th>name</th><th>causality</th><th>variability</th><th>type</th><th>unit</th>"
             f"<th>start</th><th>description</th></tr>\n{rows}\n</table>\n"
-            "<p>Requirements: the Python interpreter the FMU was built with (libpython, numpy, scipy, numba; "
-            "see resources/requirements.txt and resources/site_dirs.txt). "
-            + (FMI3_REQUIREMENTS if fmi3 else "Built with pythonfmu 0.7.0.</p>\n" + PLATFORMS) + SHIM[shimmed] +
+            + (PORTABLE.format(python=sys.version.split()[0]) + "<p>Built with pythonfmu 0.7.0.</p>\n" + PLATFORMS
+               if portable else
+               f"<p>Requirements: Python {python}, the interpreter the FMU was built with (libpython, numpy, scipy, "
+               "numba; see resources/requirements.txt and resources/site_dirs.txt; a portable build, "
+               "<code>flexarm build --portable</code>, needs none of them). "
+               + (FMI3_REQUIREMENTS if fmi3 else "Built with pythonfmu 0.7.0.</p>\n" + PLATFORMS) + SHIM[shimmed]) +
             "</body></html>\n").encode()
