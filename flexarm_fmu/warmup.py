@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import importlib
 import json
+import os
 import sys
 import time
 
@@ -72,6 +73,7 @@ if __name__ == "__main__":
     if len(sys.argv) not in (3, 4):
         sys.exit(__doc__)
     print(f"warm {sys.argv[2]}: {warm(sys.argv[1], sys.argv[2]):.2f} s")
-    if len(sys.argv) == 4:
-        with open(sys.argv[3], "w", encoding="utf-8") as f:
+    if len(sys.argv) == 4:  # atomically: builds in parallel may write the same file
+        with open(f"{sys.argv[3]}.{os.getpid()}.tmp", "w", encoding="utf-8") as f:
             json.dump(imported_files(), f)
+        os.replace(f"{sys.argv[3]}.{os.getpid()}.tmp", sys.argv[3])

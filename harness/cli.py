@@ -389,8 +389,7 @@ def cmd_build(args) -> int:
                                   plant_arm=nominal.replace(payload_mass=args.payload, geometry=args.plant_geometry), cache_dir=cache,
                                   settings=settings, payloads=_payload_list(args.payloads), portable=args.portable)
     built = build(args.out)
-    # after the FMI 2.0 build: it reuses its compiled kernels; lean (portable FMUs are FMI 2.0 only so far)
-    fmi3 = build(Path(args.out) / "fmi3", fmi=3, portable=False)
+    fmi3 = build(Path(args.out) / "fmi3", fmi=3)  # after the FMI 2.0 build: it reuses its compiled kernels
     for r in [built[role] for role in interface.ROLES] + [fmi3[role] for role in interface.ROLES]:
         print(f"{r['path']}  guid {r['guid']}  vendored {r['package']}  ({r['seconds']:.1f} s)")
     ssp = write_ssp(built["plant"]["path"], built["controller"]["path"], Path(args.out) / "FlexArmLoop.ssp")
@@ -828,8 +827,8 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--cache", metavar="DIR", default=None, help="build cache (trajectories, compiled kernels; "
                        "default OUT/cache)")
     build.add_argument("--portable", action="store_true",
-                       help="FMI 2.0 FMUs that carry their own Python and run it in a process of their own: they "
-                            "need no Python on the machine and run in any host (about 110 MB each)")
+                       help="FMUs (FMI 2.0 and 3.0) that carry their own Python and run it in a process of their "
+                            "own: they need no Python on the machine and run in any host (about 110 MB each)")
     build.set_defaults(func=cmd_build)
 
     iface = sub.add_parser("interface", help="the FMUs' variables (inputs, outputs, parameters) for n links")

@@ -218,3 +218,59 @@ def test_lean_fmu_refuses_a_python_host_of_another_version_with_an_error(built_f
     assert "REFUSED" in run.stdout, run.stdout + run.stderr
     assert (f"this FMU was built for Python {sys.version_info[0]}.{sys.version_info[1]} and the host runs Python 3.12"
             in run.stdout + run.stderr), run.stdout + run.stderr
+
+
+@pytest.fixture(scope="module")
+def portable3(portable, tmp_path_factory):
+    """The portable FMI 3.0 plant and controller (after the FMI 2.0 build, whose kernels and imports they use)."""
+    return H.build(tmp_path_factory.mktemp("portable3"), fmi=3, portable=True)
+
+
+def test_c_host_runs_the_portable_fmi3_pair_hidden_and_refuses_bad_input(portable3, lean_final, tmp_path):
+    """tests/fmu_host/host3.c (no Python) on the portable FMI 3.0 FMUs with the build environment hidden: the loop
+    equals the lean FMI 2.0 loop bit for bit, and the bad inputs the in-process shim refuses are refused through
+    the proxy alike (fmi3Error, logged with the function named), the next step succeeding."""
+    exe = H.compile_c_host(tmp_path / "host3", fmi=3)
+    plant = H.copy_unzipped(portable3["plant"]["path"], tmp_path / "plant3")
+    ctrl = H.copy_unzipped(portable3["controller"]["path"], tmp_path / "ctrl3")
+    run = run_hidden(["env", "-i", "PATH=/usr/bin:/bin", str(exe), str(plant), str(ctrl), str(N_STEPS), "0.001",
+                      "-0.5", "--bad"], hidden_paths())
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert np.array_equal(_final(run.stdout), lean_final), (_final(run.stdout), lean_final)
+    statuses = dict(line.split()[1:] for line in run.stdout.splitlines() if line.startswith("BAD "))
+    assert set(statuses.values()) == {"status=3"} and len(statuses) == 7, run.stdout
+    assert "AFTER status=0" in run.stdout, run.stdout
+    for function in ("fmi3GetFloat64", "fmi3SetFMUState", "fmi3GetFloat32", "fmi3DoStep"):
+        assert any(line.startswith("  [log plant status=3 logStatusError] " + function)
+                   for line in run.stdout.splitlines()), (function, run.stdout)
+
+
+def test_python_312_host_runs_the_portable_fmi3_pair_hidden(portable3, lean_final, other_python, tmp_path):
+    """fmpy 0.3.22 on Python 3.12 (numpy 1.26) runs the portable FMI 3.0 pair with the build environment hidden."""
+    plant = H.copy_unzipped(portable3["plant"]["path"], tmp_path / "plant3")
+    ctrl = H.copy_unzipped(portable3["controller"]["path"], tmp_path / "ctrl3")
+    code = f"""
+import json, sys
+from fmpy import read_model_description
+from fmpy.fmi3 import FMU3Slave
+def load(d, name):
+    md = read_model_description(d)
+    s = FMU3Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    s.instantiate()
+    s.enterInitializationMode(startTime=-0.5)
+    s.exitInitializationMode()
+    return s, {{v.name: v.valueReference for v in md.modelVariables}}
+P, pv = load(sys.argv[1], "plant"); C, cv = load(sys.argv[2], "controller")
+state = ["q[1]", "q[2]", "q[3]", "dq[1]", "dq[2]", "dq[3]"]; tau = ["tau[1]", "tau[2]", "tau[3]"]
+for k in range({N_STEPS}):
+    C.setFloat64([cv[n] for n in state], P.getFloat64([pv[n] for n in state]))
+    P.setFloat64([pv[n] for n in tau], C.getFloat64([cv[n] for n in tau]))
+    P.doStep(-0.5 + k * 1e-3, 1e-3); C.doStep(-0.5 + k * 1e-3, 1e-3)
+print(json.dumps(P.getFloat64([pv[n] for n in state[:3] + ["tip_x", "tip_y"]])))
+"""
+    script = tmp_path / "host3.py"
+    script.write_text(code)
+    run = run_hidden([str(other_python), str(script), str(plant), str(ctrl)], hidden_paths(),
+                     env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert np.array_equal(np.array(json.loads(run.stdout.strip().splitlines()[-1])), lean_final)

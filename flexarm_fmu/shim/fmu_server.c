@@ -9,29 +9,15 @@
  * until fmi2FreeInstance or until the proxy's end closes (the host exited), then ends at once with _exit (no
  * interpreter teardown that could hang). The slave's log messages go back to the proxy as LOG replies during
  * the call that logged them; the slave's standard output goes to the host's standard error. */
-#define _GNU_SOURCE
-#include <dlfcn.h>
-#include <stdarg.h>
-#include <stdio.h>
-#include "proxy_wire.h"
+#include "server_loop.h"
 #include "fmi2Functions.h"
-
-#ifndef REQUEST_SPIN_NS
-#define REQUEST_SPIN_NS 50000        /* how long the server polls for the next request before it blocks */
-#endif
-static int g_fd = -1;
-static Buf g_log;                       /* LOG replies are built here: a log may come during any call */
 
 static void server_logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Status st, fmi2String cat,
                           fmi2String msg, ...) {
     (void)env; (void)inst;
     char text[16384];
     va_list ap; va_start(ap, msg); vsnprintf(text, sizeof text, msg ? msg : "", ap); va_end(ap);
-    buf_begin(&g_log, REPLY_LOG);
-    put_i32(&g_log, st);
-    put_str(&g_log, cat);
-    put_str(&g_log, text);
-    if (send_msg(g_fd, &g_log)) _exit(0);   /* the proxy is gone */
+    send_log(st, cat, text);
 }
 
 #define FUNCTIONS(X) X(fmi2Instantiate) X(fmi2FreeInstance) X(fmi2SetDebugLogging) X(fmi2SetupExperiment)   \
@@ -44,213 +30,175 @@ static void server_logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Sta
 #define DECLARE(name) static name##TYPE *p_##name;
 FUNCTIONS(DECLARE)
 
-/* n strings of the request as NUL-terminated copies (freed by the caller with free(*out) and free(out)) */
-static const char **get_strings(Rd *r, uint32_t n) {
-    const char **items = calloc(n ? n : 1, sizeof *items);
-    size_t total = 0, start = r->off;
-    for (uint32_t i = 0; i < n && !r->bad; i++) { uint32_t k = get_u32(r); get_items(r, k, 1); total += k + 1; }
-    char *text = malloc(total ? total : 1);
-    if (!items || !text || r->bad) { free(items); free(text); r->bad = 1; return NULL; }
-    r->off = start;
-    char *at = text;
-    for (uint32_t i = 0; i < n; i++) {
-        uint32_t k = get_u32(r);
-        memcpy(at, get_items(r, k, 1), k);
-        at[k] = '\0';
-        items[i] = at;
-        at += k + 1;
-    }
-    items[0] = n ? items[0] : text;        /* so that free(items[0]) frees text even for n = 0 */
-    return items;
-}
-static void free_strings(const char **items) { if (items) { free((void *)items[0]); free(items); } }
+static fmi2Component comp = NULL;
 
-int main(int argc, char **argv) {
-    if (argc != 3) { fprintf(stderr, "usage: fmu-server FD INNER_SO (started by the FMU's binary)\n"); return 2; }
-    g_fd = atoi(argv[1]);
-    void *inner = dlopen(argv[2], RTLD_NOW | RTLD_LOCAL);
-    Buf in = {0}, out = {0};
-    Rd r;
-    fmi2Component comp = NULL;
-    fmi2CallbackFunctions cb = {server_logger, calloc, free, NULL, NULL};
-#define RESOLVE(name) if (inner) p_##name = (name##TYPE *)dlsym(inner, #name);
+static const char *load(const char *path) {
+    void *inner = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!inner) return dlerror();
+#define RESOLVE(name) if (!(p_##name = (name##TYPE *)dlsym(inner, #name))) return "missing " #name;
     FUNCTIONS(RESOLVE)
-    for (;;) {
-        int op = recv_msg(g_fd, &in, &r, REQUEST_SPIN_NS);
-        if (op < 0) _exit(0);                                  /* the host closed the FMU or exited */
-        buf_begin(&out, REPLY_RESULT);
-        put_i32(&out, fmi2OK);                                 /* patched below */
-        fmi2Status st = fmi2OK;
-        if (!inner || !p_fmi2Instantiate) {
-            char why[1024];
-            snprintf(why, sizeof why, "fmu-server: cannot load %s: %s", argv[2], inner ? "no fmi2Instantiate" : dlerror());
-            server_logger(NULL, "", fmi2Error, "logStatusError", "%s", why);
-            st = fmi2Error;
-            op = 0;
-        } else if (op != OP_INSTANTIATE && !comp) {
-            server_logger(NULL, "", fmi2Error, "logStatusError", "fmu-server: request %d before fmi2Instantiate", op);
-            st = fmi2Error;
-            op = 0;
-        }
-        uint32_t n, nz;
-        const fmi2ValueReference *vr;
-        switch (op) {
-        case 0: break;
-        case OP_INSTANTIATE: {
-            char name[1024], guid[1024], resources[8192];
-            get_str(&r, name, sizeof name); get_str(&r, guid, sizeof guid); get_str(&r, resources, sizeof resources);
-            int32_t type = get_i32(&r), visible = get_i32(&r), logging = get_i32(&r);
-            if (comp || r.bad) { st = fmi2Error; break; }
-            comp = p_fmi2Instantiate(name, (fmi2Type)type, guid, resources, &cb, visible, logging);
-            st = comp ? fmi2OK : fmi2Error;
-            break;
-        }
-        case OP_FREE_INSTANCE:
-            p_fmi2FreeInstance(comp);
-            send_msg(g_fd, &out);
-            _exit(0);
-        case OP_SET_DEBUG_LOGGING: {
-            int32_t on = get_i32(&r);
-            n = get_u32(&r);
-            const char **cats = get_strings(&r, n);
-            st = cats ? p_fmi2SetDebugLogging(comp, on, n, n ? cats : NULL) : fmi2Error;
-            free_strings(cats);
-            break;
-        }
-        case OP_SETUP_EXPERIMENT: {
-            int32_t td = get_i32(&r);
-            double tol = get_f64(&r), t0 = get_f64(&r);
-            int32_t sd = get_i32(&r);
-            double t1 = get_f64(&r);
-            st = r.bad ? fmi2Error : p_fmi2SetupExperiment(comp, td, tol, t0, sd, t1);
-            break;
-        }
-        case OP_ENTER_INITIALIZATION: st = p_fmi2EnterInitializationMode(comp); break;
-        case OP_EXIT_INITIALIZATION: st = p_fmi2ExitInitializationMode(comp); break;
-        case OP_TERMINATE: st = p_fmi2Terminate(comp); break;
-        case OP_RESET: st = p_fmi2Reset(comp); break;
-        case OP_CANCEL_STEP: st = p_fmi2CancelStep(comp); break;
-        case OP_GET_REAL: case OP_GET_INTEGER: case OP_GET_BOOLEAN: case OP_GET_STRING: {
-            n = get_u32(&r);
-            vr = get_items(&r, n, sizeof *vr);
-            size_t size = op == OP_GET_REAL ? sizeof(fmi2Real) : op == OP_GET_STRING ? sizeof(fmi2String) : 4;
-            void *values = vr ? calloc(n ? n : 1, size) : NULL;
-            if (!values) { st = fmi2Error; break; }
-            st = op == OP_GET_REAL ? p_fmi2GetReal(comp, vr, n, values)
-               : op == OP_GET_INTEGER ? p_fmi2GetInteger(comp, vr, n, values)
-               : op == OP_GET_BOOLEAN ? p_fmi2GetBoolean(comp, vr, n, values)
-               : p_fmi2GetString(comp, vr, n, values);
-            if (st <= fmi2Warning) {
-                if (op == OP_GET_STRING) for (uint32_t i = 0; i < n; i++) put_str(&out, ((fmi2String *)values)[i]);
-                else buf_put(&out, values, n * size);
-            }
-            free(values);
-            break;
-        }
-        case OP_SET_REAL: case OP_SET_INTEGER: case OP_SET_BOOLEAN: {
-            n = get_u32(&r);
-            vr = get_items(&r, n, sizeof *vr);
-            const void *values = get_items(&r, n, op == OP_SET_REAL ? sizeof(fmi2Real) : 4);
-            if (!vr || !values) { st = fmi2Error; break; }
-            st = op == OP_SET_REAL ? p_fmi2SetReal(comp, vr, n, values)
-               : op == OP_SET_INTEGER ? p_fmi2SetInteger(comp, vr, n, values) : p_fmi2SetBoolean(comp, vr, n, values);
-            break;
-        }
-        case OP_SET_STRING: {
-            n = get_u32(&r);
-            vr = get_items(&r, n, sizeof *vr);
-            const char **values = vr ? get_strings(&r, n) : NULL;
-            st = values ? p_fmi2SetString(comp, vr, n, values) : fmi2Error;
-            free_strings(values);
-            break;
-        }
-        case OP_GET_STATE: case OP_FREE_STATE: case OP_DESERIALIZE_STATE: {
-            fmi2FMUstate s = (fmi2FMUstate)(uintptr_t)get_u64(&r);
-            if (op == OP_DESERIALIZE_STATE) {
-                uint64_t k = get_u64(&r);
-                const fmi2Byte *bytes = get_items(&r, (size_t)k, 1);
-                st = bytes || !k ? p_fmi2DeSerializeFMUstate(comp, bytes, (size_t)k, &s) : fmi2Error;
-            } else {
-                st = op == OP_GET_STATE ? p_fmi2GetFMUstate(comp, &s) : p_fmi2FreeFMUstate(comp, &s);
-            }
-            put_u64(&out, (uint64_t)(uintptr_t)s);
-            break;
-        }
-        case OP_SET_STATE: st = p_fmi2SetFMUstate(comp, (fmi2FMUstate)(uintptr_t)get_u64(&r)); break;
-        case OP_STATE_SIZE: {
-            size_t size = 0;
-            st = p_fmi2SerializedFMUstateSize(comp, (fmi2FMUstate)(uintptr_t)get_u64(&r), &size);
-            put_u64(&out, size);
-            break;
-        }
-        case OP_SERIALIZE_STATE: {
-            fmi2FMUstate s = (fmi2FMUstate)(uintptr_t)get_u64(&r);
-            uint64_t host_size = get_u64(&r);
-            size_t needed = 0;
-            st = p_fmi2SerializedFMUstateSize(comp, s, &needed);   /* the inner shim checks s first */
-            fmi2Byte *bytes = st <= fmi2Warning ? malloc(needed ? needed : 1) : NULL;
-            if (st <= fmi2Warning && !bytes) st = fmi2Error;
-            if (bytes) st = p_fmi2SerializeFMUstate(comp, s, bytes, (size_t)host_size);  /* it checks the size */
-            if (bytes && st <= fmi2Warning) { put_u64(&out, needed); buf_put(&out, bytes, needed); }
-            free(bytes);
-            break;
-        }
-        case OP_DIRECTIONAL_DERIVATIVE: {
-            n = get_u32(&r);
-            vr = get_items(&r, n, sizeof *vr);
-            nz = get_u32(&r);
-            const fmi2ValueReference *z = get_items(&r, nz, sizeof *z);
-            const fmi2Real *dv = get_items(&r, n, sizeof *dv);
-            fmi2Real *df = !r.bad ? calloc(nz ? nz : 1, sizeof *df) : NULL;
-            st = df ? p_fmi2GetDirectionalDerivative(comp, vr, n, z, nz, dv, df) : fmi2Error;
-            if (df && st <= fmi2Warning) buf_put(&out, df, nz * sizeof *df);
-            free(df);
-            break;
-        }
-        case OP_SET_INPUT_DERIVATIVES: case OP_GET_OUTPUT_DERIVATIVES: {
-            n = get_u32(&r);
-            vr = get_items(&r, n, sizeof *vr);
-            const fmi2Integer *order = get_items(&r, n, sizeof *order);
-            if (op == OP_SET_INPUT_DERIVATIVES) {
-                const fmi2Real *v = get_items(&r, n, sizeof *v);
-                st = r.bad ? fmi2Error : p_fmi2SetRealInputDerivatives(comp, vr, n, order, v);
-                break;
-            }
-            fmi2Real *v = !r.bad ? calloc(n ? n : 1, sizeof *v) : NULL;
-            st = v ? p_fmi2GetRealOutputDerivatives(comp, vr, n, order, v) : fmi2Error;
-            if (v && st <= fmi2Warning) buf_put(&out, v, n * sizeof *v);
-            free(v);
-            break;
-        }
-        case OP_DO_STEP: {
-            double t = get_f64(&r), h = get_f64(&r);
-            int32_t nsp = get_i32(&r);
-            st = r.bad ? fmi2Error : p_fmi2DoStep(comp, t, h, nsp);
-            break;
-        }
-        case OP_GET_STATUS: case OP_GET_REAL_STATUS: case OP_GET_INTEGER_STATUS: case OP_GET_BOOLEAN_STATUS:
-        case OP_GET_STRING_STATUS: {
-            fmi2StatusKind kind = (fmi2StatusKind)get_i32(&r);
-            if (op == OP_GET_STATUS) { fmi2Status v = fmi2OK; st = p_fmi2GetStatus(comp, kind, &v); put_i32(&out, v); }
-            else if (op == OP_GET_REAL_STATUS) { fmi2Real v = 0; st = p_fmi2GetRealStatus(comp, kind, &v); put_f64(&out, v); }
-            else if (op == OP_GET_STRING_STATUS) { fmi2String v = ""; st = p_fmi2GetStringStatus(comp, kind, &v); put_str(&out, v); }
-            else {
-                fmi2Integer v = 0;
-                st = op == OP_GET_INTEGER_STATUS ? p_fmi2GetIntegerStatus(comp, kind, &v) : p_fmi2GetBooleanStatus(comp, kind, &v);
-                put_i32(&out, v);
-            }
-            break;
-        }
-        default:
-            server_logger(NULL, "", fmi2Error, "logStatusError", "fmu-server: unknown request %d", op);
-            st = fmi2Error;
-        }
-        if (r.bad && op) {
-            server_logger(NULL, "", fmi2Error, "logStatusError", "fmu-server: request %d was cut short", op);
-            st = fmi2Error;
-        }
-        int32_t status = st;
-        memcpy(out.p + 8, &status, 4);
-        if (send_msg(g_fd, &out)) _exit(0);
-    }
+    return NULL;
 }
+
+static int dispatch(int op, Rd *r, Buf *out) {
+    static fmi2CallbackFunctions cb = {server_logger, calloc, free, NULL, NULL};
+    fmi2Status st = fmi2OK;
+    if (op != OP_INSTANTIATE && !comp) {
+        server_error("fmu-server: request %d before fmi2Instantiate", op);
+        return fmi2Error;
+    }
+    uint32_t n, nz;
+    const fmi2ValueReference *vr;
+    switch (op) {
+    case OP_INSTANTIATE: {
+        char name[1024], guid[1024], resources[8192];
+        get_str(r, name, sizeof name); get_str(r, guid, sizeof guid); get_str(r, resources, sizeof resources);
+        int32_t type = get_i32(r), visible = get_i32(r), logging = get_i32(r);
+        if (comp || r->bad) { st = fmi2Error; break; }
+        comp = p_fmi2Instantiate(name, (fmi2Type)type, guid, resources, &cb, visible, logging);
+        st = comp ? fmi2OK : fmi2Error;
+        break;
+    }
+    case OP_FREE_INSTANCE:
+        p_fmi2FreeInstance(comp);
+        return FREED;
+    case OP_SET_DEBUG_LOGGING: {
+        int32_t on = get_i32(r);
+        n = get_u32(r);
+        const char **cats = get_strings(r, n);
+        st = cats ? p_fmi2SetDebugLogging(comp, on, n, n ? cats : NULL) : fmi2Error;
+        free_strings(cats);
+        break;
+    }
+    case OP_SETUP_EXPERIMENT: {
+        int32_t td = get_i32(r);
+        double tol = get_f64(r), t0 = get_f64(r);
+        int32_t sd = get_i32(r);
+        double t1 = get_f64(r);
+        st = r->bad ? fmi2Error : p_fmi2SetupExperiment(comp, td, tol, t0, sd, t1);
+        break;
+    }
+    case OP_ENTER_INITIALIZATION: st = p_fmi2EnterInitializationMode(comp); break;
+    case OP_EXIT_INITIALIZATION: st = p_fmi2ExitInitializationMode(comp); break;
+    case OP_TERMINATE: st = p_fmi2Terminate(comp); break;
+    case OP_RESET: st = p_fmi2Reset(comp); break;
+    case OP_CANCEL_STEP: st = p_fmi2CancelStep(comp); break;
+    case OP_GET_REAL: case OP_GET_INTEGER: case OP_GET_BOOLEAN: case OP_GET_STRING: {
+        n = get_u32(r);
+        vr = get_items(r, n, sizeof *vr);
+        size_t size = op == OP_GET_REAL ? sizeof(fmi2Real) : op == OP_GET_STRING ? sizeof(fmi2String) : 4;
+        void *values = vr ? calloc(n ? n : 1, size) : NULL;
+        if (!values) { st = fmi2Error; break; }
+        st = op == OP_GET_REAL ? p_fmi2GetReal(comp, vr, n, values)
+           : op == OP_GET_INTEGER ? p_fmi2GetInteger(comp, vr, n, values)
+           : op == OP_GET_BOOLEAN ? p_fmi2GetBoolean(comp, vr, n, values)
+           : p_fmi2GetString(comp, vr, n, values);
+        if (st <= fmi2Warning) {
+            if (op == OP_GET_STRING) for (uint32_t i = 0; i < n; i++) put_str(out, ((fmi2String *)values)[i]);
+            else buf_put(out, values, n * size);
+        }
+        free(values);
+        break;
+    }
+    case OP_SET_REAL: case OP_SET_INTEGER: case OP_SET_BOOLEAN: {
+        n = get_u32(r);
+        vr = get_items(r, n, sizeof *vr);
+        const void *values = get_items(r, n, op == OP_SET_REAL ? sizeof(fmi2Real) : 4);
+        if (!vr || !values) { st = fmi2Error; break; }
+        st = op == OP_SET_REAL ? p_fmi2SetReal(comp, vr, n, values)
+           : op == OP_SET_INTEGER ? p_fmi2SetInteger(comp, vr, n, values) : p_fmi2SetBoolean(comp, vr, n, values);
+        break;
+    }
+    case OP_SET_STRING: {
+        n = get_u32(r);
+        vr = get_items(r, n, sizeof *vr);
+        const char **values = vr ? get_strings(r, n) : NULL;
+        st = values ? p_fmi2SetString(comp, vr, n, values) : fmi2Error;
+        free_strings(values);
+        break;
+    }
+    case OP_GET_STATE: case OP_FREE_STATE: case OP_DESERIALIZE_STATE: {
+        fmi2FMUstate s = (fmi2FMUstate)(uintptr_t)get_u64(r);
+        if (op == OP_DESERIALIZE_STATE) {
+            uint64_t k = get_u64(r);
+            const fmi2Byte *bytes = get_items(r, (size_t)k, 1);
+            st = bytes || !k ? p_fmi2DeSerializeFMUstate(comp, bytes, (size_t)k, &s) : fmi2Error;
+        } else {
+            st = op == OP_GET_STATE ? p_fmi2GetFMUstate(comp, &s) : p_fmi2FreeFMUstate(comp, &s);
+        }
+        put_u64(out, (uint64_t)(uintptr_t)s);
+        break;
+    }
+    case OP_SET_STATE: st = p_fmi2SetFMUstate(comp, (fmi2FMUstate)(uintptr_t)get_u64(r)); break;
+    case OP_STATE_SIZE: {
+        size_t size = 0;
+        st = p_fmi2SerializedFMUstateSize(comp, (fmi2FMUstate)(uintptr_t)get_u64(r), &size);
+        put_u64(out, size);
+        break;
+    }
+    case OP_SERIALIZE_STATE: {
+        fmi2FMUstate s = (fmi2FMUstate)(uintptr_t)get_u64(r);
+        uint64_t host_size = get_u64(r);
+        size_t needed = 0;
+        st = p_fmi2SerializedFMUstateSize(comp, s, &needed);   /* the inner shim checks s first */
+        fmi2Byte *bytes = st <= fmi2Warning ? malloc(needed ? needed : 1) : NULL;
+        if (st <= fmi2Warning && !bytes) st = fmi2Error;
+        if (bytes) st = p_fmi2SerializeFMUstate(comp, s, bytes, (size_t)host_size);  /* it checks the size */
+        if (bytes && st <= fmi2Warning) { put_u64(out, needed); buf_put(out, bytes, needed); }
+        free(bytes);
+        break;
+    }
+    case OP_DIRECTIONAL_DERIVATIVE: {
+        n = get_u32(r);
+        vr = get_items(r, n, sizeof *vr);
+        nz = get_u32(r);
+        const fmi2ValueReference *z = get_items(r, nz, sizeof *z);
+        const fmi2Real *dv = get_items(r, n, sizeof *dv);
+        fmi2Real *df = !r->bad ? calloc(nz ? nz : 1, sizeof *df) : NULL;
+        st = df ? p_fmi2GetDirectionalDerivative(comp, vr, n, z, nz, dv, df) : fmi2Error;
+        if (df && st <= fmi2Warning) buf_put(out, df, nz * sizeof *df);
+        free(df);
+        break;
+    }
+    case OP_SET_INPUT_DERIVATIVES: case OP_GET_OUTPUT_DERIVATIVES: {
+        n = get_u32(r);
+        vr = get_items(r, n, sizeof *vr);
+        const fmi2Integer *order = get_items(r, n, sizeof *order);
+        if (op == OP_SET_INPUT_DERIVATIVES) {
+            const fmi2Real *v = get_items(r, n, sizeof *v);
+            st = r->bad ? fmi2Error : p_fmi2SetRealInputDerivatives(comp, vr, n, order, v);
+            break;
+        }
+        fmi2Real *v = !r->bad ? calloc(n ? n : 1, sizeof *v) : NULL;
+        st = v ? p_fmi2GetRealOutputDerivatives(comp, vr, n, order, v) : fmi2Error;
+        if (v && st <= fmi2Warning) buf_put(out, v, n * sizeof *v);
+        free(v);
+        break;
+    }
+    case OP_DO_STEP: {
+        double t = get_f64(r), h = get_f64(r);
+        int32_t nsp = get_i32(r);
+        st = r->bad ? fmi2Error : p_fmi2DoStep(comp, t, h, nsp);
+        break;
+    }
+    case OP_GET_STATUS: case OP_GET_REAL_STATUS: case OP_GET_INTEGER_STATUS: case OP_GET_BOOLEAN_STATUS:
+    case OP_GET_STRING_STATUS: {
+        fmi2StatusKind kind = (fmi2StatusKind)get_i32(r);
+        if (op == OP_GET_STATUS) { fmi2Status v = fmi2OK; st = p_fmi2GetStatus(comp, kind, &v); put_i32(out, v); }
+        else if (op == OP_GET_REAL_STATUS) { fmi2Real v = 0; st = p_fmi2GetRealStatus(comp, kind, &v); put_f64(out, v); }
+        else if (op == OP_GET_STRING_STATUS) { fmi2String v = ""; st = p_fmi2GetStringStatus(comp, kind, &v); put_str(out, v); }
+        else {
+            fmi2Integer v = 0;
+            st = op == OP_GET_INTEGER_STATUS ? p_fmi2GetIntegerStatus(comp, kind, &v) : p_fmi2GetBooleanStatus(comp, kind, &v);
+            put_i32(out, v);
+        }
+        break;
+    }
+    default:
+        server_error("fmu-server: unknown request %d", op);
+        st = fmi2Error;
+    }
+    return st;
+}
+
+int main(int argc, char **argv) { return serve(argc, argv, load, dispatch); }

@@ -27,8 +27,16 @@ enum {
     OP_STATE_SIZE, OP_SERIALIZE_STATE, OP_DESERIALIZE_STATE, OP_DIRECTIONAL_DERIVATIVE, OP_SET_INPUT_DERIVATIVES,
     OP_GET_OUTPUT_DERIVATIVES, OP_DO_STEP, OP_CANCEL_STEP, OP_GET_STATUS, OP_GET_REAL_STATUS,
     OP_GET_INTEGER_STATUS, OP_GET_BOOLEAN_STATUS, OP_GET_STRING_STATUS,
+    /* FMI 3.0 only (FMI 3.0 shares the life-cycle and FMU state codes above) */
+    OP3_INSTANTIATE = 40, OP3_ENTER_INITIALIZATION, OP3_ENTER_CONFIGURATION, OP3_EXIT_CONFIGURATION,
+    OP3_ENTER_STEP, OP3_DO_STEP, OP3_GET_VALUES, OP3_SET_VALUES, OP3_DIRECTIONAL_DERIVATIVE,
+    OP3_OUTPUT_DERIVATIVES,
     REPLY_LOG = 100, REPLY_RESULT = 101
 };
+
+/* FMI 3.0 value types of OP3_GET_VALUES / OP3_SET_VALUES, and their item sizes (String: u32 length + bytes) */
+enum { VT_FLOAT64, VT_INT32, VT_INT64, VT_UINT64, VT_BOOLEAN, VT_STRING };
+static const size_t VT_SIZE[] = {8, 4, 8, 8, 1, 0};
 
 #define WIRE_MAX_MESSAGE (1u << 30)   /* 1 GiB: a longer length field is garbage, not a message */
 
@@ -92,7 +100,7 @@ static const void *get_items(Rd *r, size_t n, size_t size) {
     return p;
 }
 /* a string copied into `out` (NUL-terminated, cut to size - 1) */
-__attribute__((unused)) static void get_str(Rd *r, char *out, size_t size) {
+static void get_str(Rd *r, char *out, size_t size) {
     uint32_t n = get_u32(r);
     const char *s = get_items(r, n, 1);
     size_t k = s ? (n < size - 1 ? n : size - 1) : 0;

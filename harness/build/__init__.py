@@ -74,8 +74,6 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     Returns {"plant": {...}, "controller": {...}, "trajectory": path, "seconds": s}, each FMU's entry with
     path, guid, package (the vendored library's name), seconds and warm_seconds (numba)."""
     start = time.perf_counter()
-    if portable and fmi != 2:
-        raise ValueError("portable FMUs are built for FMI 2.0 only")
     out_dir = Path(out_dir)
     cache_dir = Path(cache_dir) if cache_dir else out_dir / "cache"
     family = None
@@ -127,13 +125,15 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
                       f"trajectory window [{config['start_time']}, {config['stop_time']}] s, "
                       f"{n_links} links, n_elements = {config['arm']['n_elements']}.")
         if fmi == 3:
+            imported = _imported_by(staged, cache_dir) if portable else None
             files += fmi3.prepare(staging, staged, dirs, cache_dir)
             files = [f for f in files if f.exists()]  # the FMI 2.0 package directory was renamed
             with _importing_from(staging, staged):
-                built = fmi3.package(role, staging, staged, files, Path(tmp), out_dir, n_links, built_from, shim)
+                built = fmi3.package(role, staging, staged, files, Path(tmp), out_dir, n_links, built_from, shim,
+                                     imported, cache_dir)
             return {**built, "seconds": time.perf_counter() - start, "warm_seconds": 0.0}
-        modules_file = Path(tmp) / "imported.json"
-        warm_seconds = numba_cache.warm(staging, staged, cache_dir, modules_file if portable else None)
+        modules_file = _imported_file(staged, cache_dir)
+        warm_seconds = numba_cache.warm(staging, staged, cache_dir, modules_file)
         with _importing_from(staging, staged):
             from pythonfmu.builder import FmuBuilder
 
@@ -159,6 +159,20 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         write_zip(target, entries)
     return {"path": target, "guid": guid, "package": staged["library"], "seconds": time.perf_counter() - start,
             "warm_seconds": warm_seconds}
+
+
+def _imported_file(staged: dict, cache_dir: Path) -> Path:
+    """Where the warm-up of an FMI 2.0 build records the files the slave imported (the FMI 3.0 build of the same
+    sources, which runs no warm-up, carries the same bundle)."""
+    return Path(cache_dir) / "numba" / f"{staged['library']}.imported.json"
+
+
+def _imported_by(staged: dict, cache_dir: Path) -> list[str]:
+    path = _imported_file(staged, cache_dir)
+    if not path.is_file():
+        raise ValueError(f"a portable FMI 3.0 build needs the FMI 2.0 build of the same sources first ({path} "
+                         "is missing)")
+    return json.loads(path.read_text())
 
 
 def _host_requirements(staging: Path, portable: bool = False) -> list[Path]:

@@ -30,6 +30,7 @@ from flexarm_fmu.runtime import BUILD_CONFIG, FIXED_MTIME
 from .archive import content_guid, read_zip, write_zip
 from .documentation import documentation
 from .model_description import declare_units, in_schema_order
+from .portable import make_portable
 from .shim import install_shim
 from .sources import FMU_PACKAGE
 
@@ -69,9 +70,10 @@ def prepare(staging: Path, staged: dict, dirs: dict, cache_dir: Path) -> list[Pa
 
 
 def package(role: str, staging: Path, staged: dict, files: list, tmp: Path, out_dir: Path, n_links: int,
-            built_from: str, shim: bool = True) -> dict:
+            built_from: str, shim: bool = True, portable: list[str] | None = None, cache_dir: Path | None = None) -> dict:
     """pythonfmu3's build of the prepared resources and the finished FMU in ``out_dir`` (step 3); ``shim``: install
-    the FMI 3.0 libpython shim as the binary (``harness.build.shim``; left out without gcc)."""
+    the FMI 3.0 libpython shim as the binary (``harness.build.shim``; left out without gcc); ``portable``: the
+    files the slave imports (a portable FMU, ``harness.build.portable``, its bundle cached in ``cache_dir``)."""
     from pythonfmu3.builder import FmuBuilder
 
     fmu = FmuBuilder.build_FMU(staged["script"], dest=tmp / "out3", project_files=files,
@@ -81,8 +83,11 @@ def package(role: str, staging: Path, staged: dict, files: list, tmp: Path, out_
         del entries[name]
     md = complete(entries["modelDescription.xml"], role, n_links)
     identifier = interface.COMPONENTS[role].model_identifier
-    shimmed = shim and install_shim(entries, identifier, PLATFORMS_FMI3[0], 3, tmp)
-    entries["documentation/index.html"] = documentation(md, role, n_links, built_from, shimmed)
+    shimmed = (shim or portable is not None) and install_shim(entries, identifier, PLATFORMS_FMI3[0], 3, tmp,
+                                                              portable is not None)
+    if portable is not None:
+        make_portable(entries, identifier, portable, cache_dir, tmp, fmi=3)
+    entries["documentation/index.html"] = documentation(md, role, n_links, built_from, shimmed, portable is not None)
     for f in sorted((staging / staged["library"] / "__pycache__").glob("*.nb[ic]")):
         entries[f"resources/{staged['library']}/__pycache__/{f.name}"] = f.read_bytes()
     entries["modelDescription.xml"] = md

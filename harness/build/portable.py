@@ -1,9 +1,10 @@
 """Portable FMUs (``flexarm build --portable``): each FMU carries the Python it runs on and runs it out of the
 host's process, so it needs no Python on the machine and meets none in a Python host.
 
-An FMI 2.0 FMU built so holds, besides what a lean FMU holds:
+An FMU built so holds, besides what a lean FMU holds (FMI 2.0 names; FMI 3.0: ``binaries/x86_64-linux``,
+``fmu_proxy3.c``, ``fmu_server3.c``):
 
-* ``binaries/linux64/<id>.so``: the proxy (``flexarm_fmu/shim/fmu_proxy.c``). fmi2Instantiate starts the
+* ``binaries/linux64/<id>.so``: the proxy (``flexarm_fmu/shim/fmu_proxy.c``). Instantiation starts the
   runtime server and forwards every call to it over a socket pair;
 * ``resources/runtime/bin/fmu-server`` (``fmu_server.c``): the server process, which loads
 * ``resources/runtime/fmu/<id>.so``, the lean FMU's binary (the libpython shim, built without any path of the
@@ -66,26 +67,34 @@ def libpython_soname() -> str:
     return sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY")
 
 
-def compile_runtime_binaries(tmp: Path) -> dict[str, Path]:
-    """The proxy (shared library) and the server (executable); {} without gcc."""
+# by FMI version: the proxy's and the server's sources, the binaries folder
+RUNTIME_SOURCES = {2: ("fmu_proxy.c", "fmu_server.c", "binaries/linux64"),
+                   3: ("fmu_proxy3.c", "fmu_server3.c", "binaries/x86_64-linux")}
+
+
+def compile_runtime_binaries(tmp: Path, fmi: int = 2) -> dict[str, Path]:
+    """The proxy (shared library) and the server (executable) for FMI version ``fmi``; {} without gcc."""
     gcc = shutil.which("gcc")
     if gcc is None:
         return {}
-    proxy, server = tmp / "proxy.so", tmp / "fmu-server"
+    proxy, server = tmp / f"proxy{fmi}.so", tmp / f"fmu-server{fmi}"
+    proxy_source, server_source, _ = RUNTIME_SOURCES[fmi]
     common = ["-O2", f"-I{SHIM_SOURCES}"]
-    subprocess.run([gcc, "-shared", "-fPIC", *common, "-o", str(proxy), str(SHIM_SOURCES / "fmu_proxy.c"),
+    subprocess.run([gcc, "-shared", "-fPIC", *common, "-o", str(proxy), str(SHIM_SOURCES / proxy_source),
                     f'-DLIBPYTHON_SONAME="{libpython_soname()}"'], check=True, capture_output=True)
-    subprocess.run([gcc, *common, "-o", str(server), str(SHIM_SOURCES / "fmu_server.c"), "-ldl"],
+    subprocess.run([gcc, *common, "-o", str(server), str(SHIM_SOURCES / server_source), "-ldl"],
                    check=True, capture_output=True)
     return {"proxy": proxy, "server": server}
 
 
-def make_portable(entries: dict, identifier: str, imported: list[str], cache_dir: Path, tmp: Path) -> None:
-    """Turn a lean FMI 2.0 FMU's ``entries`` (its binary already the libpython shim) into a portable one."""
-    binaries = compile_runtime_binaries(tmp)
+def make_portable(entries: dict, identifier: str, imported: list[str], cache_dir: Path, tmp: Path,
+                  fmi: int = 2) -> None:
+    """Turn a lean FMU's ``entries`` (FMI version ``fmi``, its binary already the libpython shim) into a portable
+    one."""
+    binaries = compile_runtime_binaries(tmp, fmi)
     if not binaries:
         raise RuntimeError("a portable FMU needs gcc (the proxy and the runtime server are compiled at build time)")
-    platform = "binaries/linux64"
+    platform = RUNTIME_SOURCES[fmi][2]
     entries[f"{INNER}/{identifier}.so"] = entries.pop(f"{platform}/{identifier}.so")
     entries[f"{INNER}/{identifier}.pythonfmu.so"] = entries.pop(f"{platform}/{identifier}.pythonfmu.so")
     entries[f"{platform}/{identifier}.so"] = binaries["proxy"].read_bytes()
