@@ -50,6 +50,31 @@ def fmi3_fmus(built_fmus, tmp_path_factory, worker_id):
     return _once_per_run(tmp_path_factory, worker_id, "fmi3", lambda directory: fmuhelp.build(directory, fmi=3))
 
 
+def _portable_build(directory):
+    """The portable plant, controller (FMI 2.0) and loop FMU of the paper scenario."""
+    from harness.build import PLATFORMS, STEP_SIZE
+    from harness.build.loop_fmu import build_loop_fmu
+
+    built = fmuhelp.build(directory, portable=True)
+    built["loop"] = build_loop_fmu(directory, built["plant"]["path"], built["controller"]["path"], 3, STEP_SIZE,
+                                   PLATFORMS)
+    return built
+
+
+@pytest.fixture(scope="session")
+def portable_fmus(built_fmus, tmp_path_factory, worker_id):
+    """The portable FMI 2.0 FMUs (``flexarm build --portable``), built once per run after the lean build (same
+    cache: same kernels and trajectory)."""
+    return _once_per_run(tmp_path_factory, worker_id, "portable", _portable_build)
+
+
+@pytest.fixture(scope="session")
+def portable_fmi3_fmus(portable_fmus, tmp_path_factory, worker_id):
+    """The portable FMI 3.0 FMUs, built once per run after the FMI 2.0 ones (whose kernels and imports they use)."""
+    return _once_per_run(tmp_path_factory, worker_id, "portable3",
+                         lambda directory: fmuhelp.build(directory, fmi=3, portable=True))
+
+
 @pytest.fixture(scope="session")
 def loop_fmus(built_fmus):
     """(plant FMU, controller FMU, "real"): the session build, never a stale dist/."""
@@ -65,7 +90,7 @@ def reference_loop():
                                 t_end=trajectory.t_start + 1.5)
 
 
-SHARED_BUILDS = {"built_fmus", "fmi3_fmus"}
+SHARED_BUILDS = {"built_fmus", "fmi3_fmus", "portable_fmus", "portable_fmi3_fmus"}
 
 
 def pytest_collection_modifyitems(items):

@@ -16,10 +16,10 @@ from flexarm import params
 from flexarm_fmu import interface
 
 WORKER = Path(hostile_cases.__file__)
-_RESULTS: dict[str, str] = {}
+_RESULTS: dict[str, dict[str, str]] = {"lean": {}, "portable": {}}  # by kind of FMU: {case: "" or why it failed}
 
 
-def _run_all(dirs):
+def _run_all(dirs, results):
     todo = list(hostile_cases.CASES)
     while todo:
         proc = subprocess.run([sys.executable, str(WORKER), *dirs, *todo], capture_output=True, text=True,
@@ -32,26 +32,41 @@ def _run_all(dirs):
                 started = rest
             elif word in ("PASS", "FAIL"):
                 name, _, reason = rest.partition(": ")
-                _RESULTS[name] = "" if word == "PASS" else reason or "failed"
+                results[name] = "" if word == "PASS" else reason or "failed"
                 started = None
         if started is not None:  # the worker died inside this case
-            _RESULTS[started] = f"the process died (exit {proc.returncode}): {proc.stderr[-2000:]}"
-        done = [c for c in todo if c in _RESULTS]
+            results[started] = f"the process died (exit {proc.returncode}): {proc.stderr[-2000:]}"
+        done = [c for c in todo if c in results]
         if not done:
             pytest.fail(f"hostile worker ran nothing (exit {proc.returncode}): {proc.stderr[-2000:]}")
-        todo = [c for c in todo if c not in _RESULTS]
+        todo = [c for c in todo if c not in results]
 
 
 @pytest.fixture(scope="module")
 def results(built_fmus):
-    if not _RESULTS:
-        _run_all([H.extract(built_fmus["plant"]["path"]), H.extract(built_fmus["controller"]["path"])])
-    return _RESULTS
+    if not _RESULTS["lean"]:
+        _run_all([H.extract(built_fmus["plant"]["path"]), H.extract(built_fmus["controller"]["path"])],
+                 _RESULTS["lean"])
+    return _RESULTS["lean"]
+
+
+@pytest.fixture(scope="module")
+def portable_results(portable_fmus):
+    """The same cases through the portable FMUs' proxies (the slaves in their own processes)."""
+    if not _RESULTS["portable"]:
+        _run_all([H.extract(portable_fmus["plant"]["path"]), H.extract(portable_fmus["controller"]["path"])],
+                 _RESULTS["portable"])
+    return _RESULTS["portable"]
 
 
 @pytest.mark.parametrize("case", hostile_cases.CASES)
 def test_hostile(results, case):
     assert results[case] == "", results[case]
+
+
+@pytest.mark.parametrize("case", hostile_cases.CASES)
+def test_hostile_portable(portable_results, case):
+    assert portable_results[case] == "", portable_results[case]
 
 
 def test_bounds_agree_with_the_library():

@@ -15,10 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from filelock import FileLock
 
 import fmuhelp as H
-from harness.build import PLATFORMS, STEP_SIZE
-from harness.build.loop_fmu import build_loop_fmu
 from harness.build.portable import PRUNED_PACKAGES, PYTHON_HOME
 
 N_STEPS = 1000  # 1 s of closed loop at 1 ms from -0.5 s
@@ -53,16 +52,6 @@ def run_hidden(command: list[str], hide: list[Path], env: dict | None = None, ti
 
 
 @pytest.fixture(scope="module")
-def portable(tmp_path_factory):
-    """The portable plant, controller and loop FMU of the paper scenario (the shared cache: same kernels and
-    trajectory as the session's lean build)."""
-    out = tmp_path_factory.mktemp("portable")
-    built = H.build(out, portable=True)
-    built["loop"] = build_loop_fmu(out, built["plant"]["path"], built["controller"]["path"], 3, STEP_SIZE, PLATFORMS)
-    return built
-
-
-@pytest.fixture(scope="module")
 def lean_final(built_fmus):
     """Final q[1..3], tip of the fmpy Gauss-Seidel loop of the lean FMUs (the session build) after N_STEPS."""
     r = H.closed_loop(built_fmus["plant"]["path"], built_fmus["controller"]["path"], N_STEPS)
@@ -73,13 +62,13 @@ def _final(stdout: str) -> np.ndarray:
     return np.array([float(v) for v in stdout.split("FINAL")[1].split()[:5]])
 
 
-def test_portable_fmus_carry_what_they_run_and_nothing_of_the_build_machine(portable):
+def test_portable_fmus_carry_what_they_run_and_nothing_of_the_build_machine(portable_fmus):
     """The bundle: libpython, the standard library and the imported packages; no tests, headers, stubs or
     unused scipy subpackages; no path of the building machine (the lean FMU's site_dirs.txt is gone)."""
     for role in ("plant", "controller"):
-        with zipfile.ZipFile(portable[role]["path"]) as z:
+        with zipfile.ZipFile(portable_fmus[role]["path"]) as z:
             names = z.namelist()
-            size = os.path.getsize(portable[role]["path"])
+            size = os.path.getsize(portable_fmus[role]["path"])
         print(f"\n{role}: {size / 1e6:.1f} MB zipped, {len(names)} files")
         site = f"{PYTHON_HOME}/lib/python{sys.version_info[0]}.{sys.version_info[1]}/site-packages"
         assert f"{PYTHON_HOME}/lib/{sysconfig.get_config_var('INSTSONAME')}" in names
@@ -92,16 +81,16 @@ def test_portable_fmus_carry_what_they_run_and_nothing_of_the_build_machine(port
             assert "linalg" in subpackages and "sparse" not in subpackages and "signal" not in subpackages, subpackages
         assert "resources/site_dirs.txt" not in names
         assert "resources/requirements.txt" in names
-        with zipfile.ZipFile(portable[role]["path"]) as z:
+        with zipfile.ZipFile(portable_fmus[role]["path"]) as z:
             config = z.read("resources/build.json").decode()
         assert sys.prefix not in config and str(H.ROOT) not in config
 
 
-def test_c_host_runs_the_portable_pair_with_the_build_environment_hidden(portable, lean_final, tmp_path):
+def test_c_host_runs_the_portable_pair_with_the_build_environment_hidden(portable_fmus, lean_final, tmp_path):
     """No Python in the host, none on the (visible) machine: the loop equals the lean FMUs' fmpy loop bit for bit."""
     exe = H.compile_c_host(tmp_path / "host")
-    plant = H.copy_unzipped(portable["plant"]["path"], tmp_path / "plant")
-    ctrl = H.copy_unzipped(portable["controller"]["path"], tmp_path / "ctrl")
+    plant = H.copy_unzipped(portable_fmus["plant"]["path"], tmp_path / "plant")
+    ctrl = H.copy_unzipped(portable_fmus["controller"]["path"], tmp_path / "ctrl")
     run = run_hidden(["env", "-i", "PATH=/usr/bin:/bin", str(exe), str(plant), str(ctrl), str(N_STEPS), "0.001",
                       "-0.5"], hidden_paths())
     assert run.returncode == 0, run.stdout + run.stderr
@@ -109,10 +98,10 @@ def test_c_host_runs_the_portable_pair_with_the_build_environment_hidden(portabl
     assert np.array_equal(_final(run.stdout), lean_final), (_final(run.stdout), lean_final)
 
 
-def test_c_host_runs_the_portable_loop_fmu_with_the_build_environment_hidden(portable, lean_final, tmp_path):
+def test_c_host_runs_the_portable_loop_fmu_with_the_build_environment_hidden(portable_fmus, lean_final, tmp_path):
     """FlexArmLoop.fmu of portable FMUs (the container's C runtime loads their proxies): the same loop."""
     exe = H.compile_c_host(tmp_path / "host")
-    loop = H.copy_unzipped(portable["loop"], tmp_path / "loop")
+    loop = H.copy_unzipped(portable_fmus["loop"], tmp_path / "loop")
     run = run_hidden(["env", "-i", "PATH=/usr/bin:/bin", str(exe), "--loop", str(loop), str(N_STEPS), "0.001",
                       "-0.5"], hidden_paths())
     assert run.returncode == 0, run.stdout + run.stderr
@@ -126,21 +115,25 @@ def other_python(tmp_path_factory):
         pytest.skip(f"{OTHER_PYTHON} is not installed (pyenv 3.12.1)")
     venv = Path.home() / ".cache" / "flexarm-fmu" / ("host-py312-" + "-".join(OTHER_HOST_PACKAGES).replace("==", ""))
     python = venv / "bin" / "python"
-    if not python.is_file():
-        subprocess.run([str(OTHER_PYTHON), "-m", "venv", str(venv)], check=True)
-        install = subprocess.run([str(python), "-m", "pip", "install", "--quiet", *OTHER_HOST_PACKAGES],
-                                 capture_output=True, text=True)
-        if install.returncode:
-            shutil.rmtree(venv)
-            pytest.skip(f"cannot install {OTHER_HOST_PACKAGES} for Python 3.12: {install.stderr.strip()[-300:]}")
+    venv.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(f"{venv}.lock"):  # the test workers share it
+        if not (venv / ".installed").is_file():
+            shutil.rmtree(venv, ignore_errors=True)
+            subprocess.run([str(OTHER_PYTHON), "-m", "venv", str(venv)], check=True)
+            install = subprocess.run([str(python), "-m", "pip", "install", "--quiet", *OTHER_HOST_PACKAGES],
+                                     capture_output=True, text=True)
+            if install.returncode:
+                shutil.rmtree(venv)
+                pytest.skip(f"cannot install {OTHER_HOST_PACKAGES} for Python 3.12: {install.stderr.strip()[-300:]}")
+            (venv / ".installed").touch()
     return python
 
 
-def test_python_312_host_with_numpy_1_runs_the_portable_pair_hidden(portable, lean_final, other_python, tmp_path):
+def test_python_312_host_with_numpy_1_runs_the_portable_pair_hidden(portable_fmus, lean_final, other_python, tmp_path):
     """fmpy on Python 3.12 with numpy 1.26 imported: the FMUs' Python 3.11 and numpy 2 run beside it, in their
     own processes; the build's interpreter, venv and checkout are hidden. The loop equals the lean one exactly."""
-    plant = H.copy_unzipped(portable["plant"]["path"], tmp_path / "plant")
-    ctrl = H.copy_unzipped(portable["controller"]["path"], tmp_path / "ctrl")
+    plant = H.copy_unzipped(portable_fmus["plant"]["path"], tmp_path / "plant")
+    ctrl = H.copy_unzipped(portable_fmus["controller"]["path"], tmp_path / "ctrl")
     host_script = tmp_path / HOST_SCRIPT.name
     shutil.copyfile(HOST_SCRIPT, host_script)
     env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)}
@@ -164,11 +157,11 @@ def _children(pid: int) -> list[int]:
     return found
 
 
-def test_a_dead_runtime_gives_an_error_with_its_cause_and_the_host_goes_on(portable):
+def test_a_dead_runtime_gives_an_error_with_its_cause_and_the_host_goes_on(portable_fmus):
     """The runtime process killed under a running instance: the next call returns fmi2Error with a log line
     naming the signal, later calls too, and freeing the instance returns; the host process is unharmed."""
     before = set(_children(os.getpid()))
-    P, pv, _ = H.slave(portable["plant"]["path"], "plant")
+    P, pv, _ = H.slave(portable_fmus["plant"]["path"], "plant")
     H.init(P, -0.5, 1.0)
     P.doStep(-0.5, 1e-3)
     runtimes = set(_children(os.getpid())) - before
@@ -220,19 +213,13 @@ def test_lean_fmu_refuses_a_python_host_of_another_version_with_an_error(built_f
             in run.stdout + run.stderr), run.stdout + run.stderr
 
 
-@pytest.fixture(scope="module")
-def portable3(portable, tmp_path_factory):
-    """The portable FMI 3.0 plant and controller (after the FMI 2.0 build, whose kernels and imports they use)."""
-    return H.build(tmp_path_factory.mktemp("portable3"), fmi=3, portable=True)
-
-
-def test_c_host_runs_the_portable_fmi3_pair_hidden_and_refuses_bad_input(portable3, lean_final, tmp_path):
+def test_c_host_runs_the_portable_fmi3_pair_hidden_and_refuses_bad_input(portable_fmi3_fmus, lean_final, tmp_path):
     """tests/fmu_host/host3.c (no Python) on the portable FMI 3.0 FMUs with the build environment hidden: the loop
     equals the lean FMI 2.0 loop bit for bit, and the bad inputs the in-process shim refuses are refused through
     the proxy alike (fmi3Error, logged with the function named), the next step succeeding."""
     exe = H.compile_c_host(tmp_path / "host3", fmi=3)
-    plant = H.copy_unzipped(portable3["plant"]["path"], tmp_path / "plant3")
-    ctrl = H.copy_unzipped(portable3["controller"]["path"], tmp_path / "ctrl3")
+    plant = H.copy_unzipped(portable_fmi3_fmus["plant"]["path"], tmp_path / "plant3")
+    ctrl = H.copy_unzipped(portable_fmi3_fmus["controller"]["path"], tmp_path / "ctrl3")
     run = run_hidden(["env", "-i", "PATH=/usr/bin:/bin", str(exe), str(plant), str(ctrl), str(N_STEPS), "0.001",
                       "-0.5", "--bad"], hidden_paths())
     assert run.returncode == 0, run.stdout + run.stderr
@@ -245,10 +232,10 @@ def test_c_host_runs_the_portable_fmi3_pair_hidden_and_refuses_bad_input(portabl
                    for line in run.stdout.splitlines()), (function, run.stdout)
 
 
-def test_python_312_host_runs_the_portable_fmi3_pair_hidden(portable3, lean_final, other_python, tmp_path):
+def test_python_312_host_runs_the_portable_fmi3_pair_hidden(portable_fmi3_fmus, lean_final, other_python, tmp_path):
     """fmpy 0.3.22 on Python 3.12 (numpy 1.26) runs the portable FMI 3.0 pair with the build environment hidden."""
-    plant = H.copy_unzipped(portable3["plant"]["path"], tmp_path / "plant3")
-    ctrl = H.copy_unzipped(portable3["controller"]["path"], tmp_path / "ctrl3")
+    plant = H.copy_unzipped(portable_fmi3_fmus["plant"]["path"], tmp_path / "plant3")
+    ctrl = H.copy_unzipped(portable_fmi3_fmus["controller"]["path"], tmp_path / "ctrl3")
     code = f"""
 import json, sys
 from fmpy import read_model_description

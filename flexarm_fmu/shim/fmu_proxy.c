@@ -194,62 +194,21 @@ FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference v
     return call(p, "fmi2SetString");
 }
 
-/* FMU state handles are the runtime's own pointers, passed through and checked there */
-static fmi2Status state_call(fmi2Component c, int op, fmi2FMUstate *s, const char *fn) {
-    BEGIN(op);
-    if (!s) return refuse(p, "%s: the FMUState pointer is NULL", fn);
-    put_u64(&p->rt.out, (uint64_t)(uintptr_t)*s);
-    fmi2Status st = call(p, fn);
-    uint64_t handle = get_u64(&p->rt.rd);
-    if (!p->rt.rd.bad && st != fmi2Fatal && !p->rt.dead) *s = (fmi2FMUstate)(uintptr_t)handle;
-    return st;
-}
-FMI2_Export fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { return state_call(c, OP_GET_STATE, s, "fmi2GetFMUstate"); }
-FMI2_Export fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) {
-    if (c && (!s || !*s)) return fmi2OK;                  /* FMI 2.0: a NULL state is ignored */
-    return state_call(c, OP_FREE_STATE, s, "fmi2FreeFMUstate");
-}
-FMI2_Export fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) {
-    BEGIN(OP_SET_STATE);
-    put_u64(&p->rt.out, (uint64_t)(uintptr_t)s);
-    return call(p, "fmi2SetFMUstate");
-}
-FMI2_Export fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) {
-    BEGIN(OP_STATE_SIZE);
-    if (!n) return refuse(p, "fmi2SerializedFMUstateSize: the size pointer is NULL");
-    put_u64(&p->rt.out, (uint64_t)(uintptr_t)s);
-    fmi2Status st = call(p, "fmi2SerializedFMUstateSize");
-    uint64_t size = get_u64(&p->rt.rd);
-    if (st <= fmi2Warning && !p->rt.rd.bad) *n = (size_t)size;
-    return st;
-}
-FMI2_Export fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) {
-    BEGIN(OP_SERIALIZE_STATE);
-    if (n > 0 && !b) return refuse(p, "fmi2SerializeFMUstate: the buffer is NULL");
-    put_u64(&p->rt.out, (uint64_t)(uintptr_t)s);
-    put_u64(&p->rt.out, n);
-    fmi2Status st = call(p, "fmi2SerializeFMUstate");
-    if (st > fmi2Warning) return st;
-    uint64_t k = get_u64(&p->rt.rd);
-    const void *bytes = get_items(&p->rt.rd, (size_t)k, 1);
-    if (!bytes || k > n) return refuse(p, "fmi2SerializeFMUstate: the FMU's runtime sent %llu bytes for a buffer of %zu",
-                                       (unsigned long long)k, n);
-    memcpy(b, bytes, (size_t)k);
-    return st;
-}
-FMI2_Export fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) {
-    BEGIN(OP_DESERIALIZE_STATE);
-    if (!s) return refuse(p, "fmi2DeSerializeFMUstate: the FMUState pointer is NULL");
-    if (n > 0 && !b) return refuse(p, "fmi2DeSerializeFMUstate: the byte array is NULL");
-    if (n > WIRE_MAX_MESSAGE / 2) return refuse(p, "fmi2DeSerializeFMUstate: %zu bytes is not a state of this FMU", n);
-    put_u64(&p->rt.out, (uint64_t)(uintptr_t)*s);
-    put_u64(&p->rt.out, n);
-    buf_put(&p->rt.out, b, n);
-    fmi2Status st = call(p, "fmi2DeSerializeFMUstate");
-    uint64_t handle = get_u64(&p->rt.rd);
-    if (st <= fmi2Warning && !p->rt.rd.bad) *s = (fmi2FMUstate)(uintptr_t)handle;
-    return st;
-}
+#define ST fmi2Status
+#define ST_OK fmi2OK
+#define ST_WARNING fmi2Warning
+#define ST_FATAL fmi2Fatal
+#define EXPORT FMI2_Export
+#define INSTANCE fmi2Component
+#define STATE fmi2FMUstate
+#define BYTE fmi2Byte
+#define GET_STATE fmi2GetFMUstate
+#define SET_STATE fmi2SetFMUstate
+#define FREE_STATE fmi2FreeFMUstate
+#define STATE_SIZE fmi2SerializedFMUstateSize
+#define SERIALIZE_STATE fmi2SerializeFMUstate
+#define DESERIALIZE_STATE fmi2DeSerializeFMUstate
+#include "proxy_state.h"
 
 FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,
                                                     const fmi2ValueReference z[], size_t nz, const fmi2Real dv[],

@@ -205,62 +205,21 @@ VALUES(UInt64, VT_UINT64)
 VALUES(Boolean, VT_BOOLEAN)
 VALUES(String, VT_STRING)
 
-/* FMU state handles are the runtime's own pointers, passed through and checked there */
-static fmi3Status state_call(fmi3Instance c, int op, fmi3FMUState *s, const char *fn) {
-    BEGIN(op);
-    if (!s) return refuse(p, "%s: the FMUState pointer is NULL", fn);
-    put_u64(&p->rt.out, (uint64_t)(uintptr_t)*s);
-    fmi3Status st = call(p, fn);
-    uint64_t handle = get_u64(&p->rt.rd);
-    if (!p->rt.rd.bad && st != fmi3Fatal && !p->rt.dead) *s = (fmi3FMUState)(uintptr_t)handle;
-    return st;
-}
-FMI3_Export fmi3Status fmi3GetFMUState(fmi3Instance c, fmi3FMUState *s) { return state_call(c, OP_GET_STATE, s, "fmi3GetFMUState"); }
-FMI3_Export fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *s) {
-    if (c && (!s || !*s)) return fmi3OK;                  /* FMI 3.0: a NULL state is ignored */
-    return state_call(c, OP_FREE_STATE, s, "fmi3FreeFMUState");
-}
-FMI3_Export fmi3Status fmi3SetFMUState(fmi3Instance c, fmi3FMUState s) {
-    BEGIN(OP_SET_STATE);
-    put_u64(&p->rt.out, (uint64_t)(uintptr_t)s);
-    return call(p, "fmi3SetFMUState");
-}
-FMI3_Export fmi3Status fmi3SerializedFMUStateSize(fmi3Instance c, fmi3FMUState s, size_t *n) {
-    BEGIN(OP_STATE_SIZE);
-    if (!n) return refuse(p, "fmi3SerializedFMUStateSize: the size pointer is NULL");
-    put_u64(&p->rt.out, (uint64_t)(uintptr_t)s);
-    fmi3Status st = call(p, "fmi3SerializedFMUStateSize");
-    uint64_t size = get_u64(&p->rt.rd);
-    if (st <= fmi3Warning && !p->rt.rd.bad) *n = (size_t)size;
-    return st;
-}
-FMI3_Export fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState s, fmi3Byte b[], size_t n) {
-    BEGIN(OP_SERIALIZE_STATE);
-    if (n > 0 && !b) return refuse(p, "fmi3SerializeFMUState: the buffer is NULL");
-    put_u64(&p->rt.out, (uint64_t)(uintptr_t)s);
-    put_u64(&p->rt.out, n);
-    fmi3Status st = call(p, "fmi3SerializeFMUState");
-    if (st > fmi3Warning) return st;
-    uint64_t k = get_u64(&p->rt.rd);
-    const void *bytes = get_items(&p->rt.rd, (size_t)k, 1);
-    if (!bytes || k > n) return refuse(p, "fmi3SerializeFMUState: the FMU's runtime sent %llu bytes for a buffer of %zu",
-                                       (unsigned long long)k, n);
-    memcpy(b, bytes, (size_t)k);
-    return st;
-}
-FMI3_Export fmi3Status fmi3DeserializeFMUState(fmi3Instance c, const fmi3Byte b[], size_t n, fmi3FMUState *s) {
-    BEGIN(OP_DESERIALIZE_STATE);
-    if (!s) return refuse(p, "fmi3DeserializeFMUState: the FMUState pointer is NULL");
-    if (n > 0 && !b) return refuse(p, "fmi3DeserializeFMUState: the byte array is NULL");
-    if (n > WIRE_MAX_MESSAGE / 2) return refuse(p, "fmi3DeserializeFMUState: %zu bytes is not a state of this FMU", n);
-    put_u64(&p->rt.out, (uint64_t)(uintptr_t)*s);
-    put_u64(&p->rt.out, n);
-    buf_put(&p->rt.out, b, n);
-    fmi3Status st = call(p, "fmi3DeserializeFMUState");
-    uint64_t handle = get_u64(&p->rt.rd);
-    if (st <= fmi3Warning && !p->rt.rd.bad) *s = (fmi3FMUState)(uintptr_t)handle;
-    return st;
-}
+#define ST fmi3Status
+#define ST_OK fmi3OK
+#define ST_WARNING fmi3Warning
+#define ST_FATAL fmi3Fatal
+#define EXPORT FMI3_Export
+#define INSTANCE fmi3Instance
+#define STATE fmi3FMUState
+#define BYTE fmi3Byte
+#define GET_STATE fmi3GetFMUState
+#define SET_STATE fmi3SetFMUState
+#define FREE_STATE fmi3FreeFMUState
+#define STATE_SIZE fmi3SerializedFMUStateSize
+#define SERIALIZE_STATE fmi3SerializeFMUState
+#define DESERIALIZE_STATE fmi3DeserializeFMUState
+#include "proxy_state.h"
 
 FMI3_Export fmi3Status fmi3GetDirectionalDerivative(fmi3Instance c, const fmi3ValueReference u[], size_t nu,
                                                     const fmi3ValueReference k[], size_t nk, const fmi3Float64 s[],
