@@ -12,7 +12,8 @@ Per FMU, one module per step:
 5. pythonfmu's build, then ``model_description`` (units, dependencies, InitialUnknowns from the interface
    table), ``documentation``, ``shim`` (the libpython shim as ``binaries/linux64/<id>.so``, pythonfmu's
    binary renamed ``<id>.pythonfmu.so``; binaries only for ``PLATFORMS``) and ``archive`` (GUID from the
-   content, reproducible zip).
+   content, reproducible zip);
+6. with ``portable``: ``portable`` (the FMU's own Python and the proxy that runs it out of the host's process).
 """
 
 from __future__ import annotations
