@@ -26,9 +26,11 @@ def warm(staging: Path, staged: dict, cache_dir: Path, modules_file: Path | None
     if saved.is_dir():
         shutil.copytree(saved, pycache, dirs_exist_ok=True, ignore=shutil.ignore_patterns("*.tmp"))
     env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
-    extra = [str(modules_file)] if modules_file else []
-    if modules_file:
-        Path(modules_file).parent.mkdir(parents=True, exist_ok=True)
+    extra = []
+    if modules_file:  # absolute: the warm-up runs in the staging directory
+        modules_file = Path(modules_file).resolve()
+        modules_file.parent.mkdir(parents=True, exist_ok=True)
+        extra = [str(modules_file)]
     run = subprocess.run([sys.executable, "-m", "flexarm_fmu.warmup", str(staging), staged["entry"], *extra], env=env,
                          cwd=str(staging), capture_output=True, text=True)
     if run.returncode:
