@@ -261,3 +261,22 @@ print(json.dumps(P.getFloat64([pv[n] for n in state[:3] + ["tip_x", "tip_y"]])))
                      env={"PATH": "/usr/bin:/bin", "HOME": str(tmp_path)})
     assert run.returncode == 0, run.stdout + run.stderr
     assert np.array_equal(np.array(json.loads(run.stdout.strip().splitlines()[-1])), lean_final)
+
+
+def test_lean_fmi3_fmu_names_the_missing_module_instead_of_crashing_the_host(fmi3_fmus, tmp_path):
+    """pythonfmu3 0.3.4 crashes the host (SIGSEGV) when the slave module fails to import; the FMI 3.0 shim
+    imports it first: with the build's venv hidden the C host gets one fmi3Error naming the module, and exits
+    normally after fmi3InstantiateCoSimulation returned NULL."""
+    exe = H.compile_c_host(tmp_path / "host3", fmi=3)
+    plant = H.copy_unzipped(fmi3_fmus["plant"]["path"], tmp_path / "plant3")
+    ctrl = H.copy_unzipped(fmi3_fmus["controller"]["path"], tmp_path / "ctrl3")
+    run = run_hidden(["env", "-i", "PATH=/usr/bin:/bin", str(exe), str(plant), str(ctrl), "10", "0.001", "-0.5"],
+                     [Path(sys.prefix).resolve()])
+    assert run.returncode == 1, run.stdout + run.stderr
+    logs = [line for line in run.stdout.splitlines() if line.startswith("  [log plant")]
+    assert len(logs) == 1 and re.fullmatch(
+        re.escape("  [log plant status=3 logStatusError] fmi3InstantiateCoSimulation: the slave cannot be imported "
+                  "in the host's Python (ModuleNotFoundError: No module named '") + "(numba|numpy|scipy)'" +
+        re.escape("): install the packages of resources/requirements.txt (built with Python "
+                  f"{sys.version_info[0]}.{sys.version_info[1]}), or build the FMU with `flexarm build --portable`, "
+                  "which carries its own Python"), logs[0]), run.stdout

@@ -33,6 +33,9 @@
  *   5. runs the wrapper with logging always on, so that the worst status is seen even when the host switched
  *      logging off, and forwards to the host's logMessage (which FMI 3.0 allows to be NULL) what it asked for:
  *      everything with logging on, warnings and worse with logging off (log categories are not filtered).
+ *   6. imports the slave module itself before the wrapper does (slave_import_problem): where
+ *      that fails (a module the host's Python lacks) pythonfmu3 would crash the host; instead one fmi3Error
+ *      line names the exception and instantiation returns NULL.
  */
 #include "shim_python.h"
 #include "fmi3Functions.h"
@@ -93,6 +96,56 @@ static fmi3Status refuse(W *w, const char *fmt, ...) {
 #define VALUE_TYPES_FORWARDED(X) X(Float64) X(Int32) X(Int64) X(UInt64) X(Boolean) X(String)
 VALUE_TYPES_FORWARDED(FWD_VALUES)
 
+/* Import the slave module the way the wrapper is about to (its name in <resources>/slavemodule.txt, the
+ * resources folder on sys.path): NULL when it imports (it stays in sys.modules for the wrapper), else the
+ * exception ("ModuleNotFoundError: No module named 'numba'") in buf. pythonfmu3 0.3.4 crashes the host
+ * (SIGSEGV) on a slave module that fails to import, so the shim tries first (item 6). Python C API, resolved at
+ * run time like the rest; NULL as well when slavemodule.txt cannot be read (the wrapper then says so). */
+static const char *slave_import_problem(const char *resources, char *buf, size_t size) {
+    char path[4096], name[512] = "";
+    snprintf(path, sizeof path, "%s/slavemodule.txt", resources);
+    FILE *f = fopen(path, "r");
+    if (!f) return NULL;
+    if (!fgets(name, sizeof name, f)) name[0] = '\0';
+    fclose(f);
+    name[strcspn(name, " \t\r\n")] = '\0';
+    if (!name[0]) return NULL;
+    int (*ensure)(void) = (int (*)(void))pysym("PyGILState_Ensure");
+    void (*release)(int) = (void (*)(int))pysym("PyGILState_Release");
+    void *(*dict_new)(void) = (void *(*)(void))pysym("PyDict_New");
+    void *(*from_string)(const char *) = (void *(*)(const char *))pysym("PyUnicode_FromString");
+    int (*set_item)(void *, const char *, void *) = (int (*)(void *, const char *, void *))pysym("PyDict_SetItemString");
+    void *(*get_item)(void *, const char *) = (void *(*)(void *, const char *))pysym("PyDict_GetItemString");
+    void *(*run)(const char *, int, void *, void *) = (void *(*)(const char *, int, void *, void *))pysym("PyRun_String");
+    const char *(*utf8)(void *) = (const char *(*)(void *))pysym("PyUnicode_AsUTF8");
+    void (*decref)(void *) = (void (*)(void *))pysym("Py_DecRef");
+    void (*clear)(void) = (void (*)(void))pysym("PyErr_Clear");
+    if (!ensure || !release || !dict_new || !from_string || !set_item || !get_item || !run || !utf8 || !decref || !clear)
+        return NULL;
+    static const char code[] =
+        "import importlib, sys\n"
+        "if RESOURCES not in sys.path:\n    sys.path.insert(0, RESOURCES)\n"
+        "try:\n    importlib.import_module(NAME)\n    problem = ''\n"
+        "except BaseException as exc:\n    problem = f'{type(exc).__name__}: {exc}'\n";
+    const char *found = NULL;
+    int gil = ensure();
+    void *globals = dict_new();
+    void *res = from_string(resources), *mod = from_string(name);
+    if (globals && res && mod && set_item(globals, "RESOURCES", res) == 0 && set_item(globals, "NAME", mod) == 0) {
+        void *done = run(code, 257 /* Py_file_input */, globals, globals);
+        void *problem = done ? get_item(globals, "problem") : NULL;   /* borrowed */
+        const char *text = problem ? utf8(problem) : NULL;
+        if (text && text[0]) { snprintf(buf, size, "%s", text); found = buf; }
+        if (done) decref(done);
+    }
+    if (res) decref(res);
+    if (mod) decref(mod);
+    if (globals) decref(globals);
+    clear();
+    release(gil);
+    return found;
+}
+
 /* ---------------------------------------------------------------- life cycle */
 FMI3_Export const char *fmi3GetVersion(void) { return fmi3Version; }
 
@@ -115,6 +168,17 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(
     if (!f) f = (fmi3InstantiateCoSimulationTYPE *)shim_sym("fmi3InstantiateCoSimulation");
     if (!f) {
         if (logMessage) logMessage(instanceEnvironment, fmi3Error, "logStatusError", g_err);
+        return NULL;
+    }
+    char problem[2048];
+    if (slave_import_problem(resourcePath, problem, sizeof problem)) {   /* item 6 */
+        if (logMessage) {
+            char line[2600];
+            snprintf(line, sizeof line, "fmi3InstantiateCoSimulation: the slave cannot be imported in the host's Python "
+                     "(%s): install the packages of resources/requirements.txt (built with Python %s), or "
+                     PORTABLE_ADVICE, problem, BUILD_PYTHON);
+            logMessage(instanceEnvironment, fmi3Error, "logStatusError", line);
+        }
         return NULL;
     }
     W *w = calloc(1, sizeof *w);

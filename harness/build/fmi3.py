@@ -24,6 +24,11 @@ import shutil
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+# Imported with this module, before any FMI 3.0 FMU runs in the process: an FMU's loader puts its resources (with
+# the copy of pythonfmu3 the builder vendors there, without the wrapper binaries) on sys.path, and a builder
+# imported from that copy would build FMUs without binaries.
+from pythonfmu3.builder import FmuBuilder
+
 from flexarm_fmu import interface
 from flexarm_fmu.runtime import BUILD_CONFIG, FIXED_MTIME
 
@@ -74,8 +79,6 @@ def package(role: str, staging: Path, staged: dict, files: list, tmp: Path, out_
     """pythonfmu3's build of the prepared resources and the finished FMU in ``out_dir`` (step 3); ``shim``: install
     the FMI 3.0 libpython shim as the binary (``harness.build.shim``; left out without gcc); ``portable``: the
     files the slave imports (a portable FMU, ``harness.build.portable``, its bundle cached in ``cache_dir``)."""
-    from pythonfmu3.builder import FmuBuilder
-
     fmu = FmuBuilder.build_FMU(staged["script"], dest=tmp / "out3", project_files=files,
                                canGetAndSetFMUState=True, canSerializeFMUState=True)
     entries = read_zip(fmu)
