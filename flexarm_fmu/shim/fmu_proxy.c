@@ -194,20 +194,7 @@ FMI2_Export fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference v
     return call(p, "fmi2SetString");
 }
 
-#define ST fmi2Status
-#define ST_OK fmi2OK
-#define ST_WARNING fmi2Warning
-#define ST_FATAL fmi2Fatal
-#define EXPORT FMI2_Export
-#define INSTANCE fmi2Component
-#define STATE fmi2FMUstate
-#define BYTE fmi2Byte
-#define GET_STATE fmi2GetFMUstate
-#define SET_STATE fmi2SetFMUstate
-#define FREE_STATE fmi2FreeFMUstate
-#define STATE_SIZE fmi2SerializedFMUstateSize
-#define SERIALIZE_STATE fmi2SerializeFMUstate
-#define DESERIALIZE_STATE fmi2DeSerializeFMUstate
+#include "fmi2_names.h"
 #include "proxy_state.h"
 
 FMI2_Export fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu,

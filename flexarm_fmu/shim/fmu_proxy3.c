@@ -205,20 +205,7 @@ VALUES(UInt64, VT_UINT64)
 VALUES(Boolean, VT_BOOLEAN)
 VALUES(String, VT_STRING)
 
-#define ST fmi3Status
-#define ST_OK fmi3OK
-#define ST_WARNING fmi3Warning
-#define ST_FATAL fmi3Fatal
-#define EXPORT FMI3_Export
-#define INSTANCE fmi3Instance
-#define STATE fmi3FMUState
-#define BYTE fmi3Byte
-#define GET_STATE fmi3GetFMUState
-#define SET_STATE fmi3SetFMUState
-#define FREE_STATE fmi3FreeFMUState
-#define STATE_SIZE fmi3SerializedFMUStateSize
-#define SERIALIZE_STATE fmi3SerializeFMUState
-#define DESERIALIZE_STATE fmi3DeserializeFMUState
+#include "fmi3_names.h"
 #include "proxy_state.h"
 
 FMI3_Export fmi3Status fmi3GetDirectionalDerivative(fmi3Instance c, const fmi3ValueReference u[], size_t nu,

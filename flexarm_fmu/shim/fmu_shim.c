@@ -75,21 +75,7 @@ static fmi2Status refuse(W *w, const char *fmt, ...) {
     FWDC(name, (fmi2Component c, const fmi2ValueReference vr[], size_t n, T v[]), (R, vr, n, v), \
          if (NULLS(n, vr, v)) return refuse(w, #name ": NULL value reference or value array for %zu variables", n);)
 #define R ((W *)c)->real
-#define ST fmi2Status
-#define ST_OK fmi2OK
-#define ST_WARNING fmi2Warning
-#define ST_ERROR fmi2Error
-#define ST_FATAL fmi2Fatal
-#define EXPORT FMI2_Export
-#define INSTANCE fmi2Component
-#define STATE fmi2FMUstate
-#define BYTE fmi2Byte
-#define GET_STATE fmi2GetFMUstate
-#define SET_STATE fmi2SetFMUstate
-#define FREE_STATE fmi2FreeFMUstate
-#define STATE_SIZE fmi2SerializedFMUstateSize
-#define SERIALIZE_STATE fmi2SerializeFMUstate
-#define DESERIALIZE_STATE fmi2DeSerializeFMUstate
+#include "fmi2_names.h"
 #include "shim_api.h"                      /* FWDC, FWD and the FMU state functions (item 3) */
 
 FWD0(const char *, fmi2GetTypesPlatform, "default")

@@ -66,21 +66,7 @@ static fmi3Status refuse(W *w, const char *fmt, ...) {
 }
 
 #define R ((W *)c)->real
-#define ST fmi3Status
-#define ST_OK fmi3OK
-#define ST_WARNING fmi3Warning
-#define ST_ERROR fmi3Error
-#define ST_FATAL fmi3Fatal
-#define EXPORT FMI3_Export
-#define INSTANCE fmi3Instance
-#define STATE fmi3FMUState
-#define BYTE fmi3Byte
-#define GET_STATE fmi3GetFMUState
-#define SET_STATE fmi3SetFMUState
-#define FREE_STATE fmi3FreeFMUState
-#define STATE_SIZE fmi3SerializedFMUStateSize
-#define SERIALIZE_STATE fmi3SerializeFMUState
-#define DESERIALIZE_STATE fmi3DeserializeFMUState
+#include "fmi3_names.h"
 #include "shim_api.h"                      /* FWDC, FWD and the FMU state functions (item 4) */
 
 /* ---------------------------------------------------------------- values (item 4: array checks) */

@@ -1,7 +1,6 @@
 /* proxy_state.h - the FMU state functions of both proxies (fmu_proxy.c, fmu_proxy3.c), written once over names
- * the including file defines first: ST, ST_OK, ST_WARNING, ST_FATAL (status type and values), EXPORT, INSTANCE,
- * STATE, BYTE (types), the function names GET_STATE, SET_STATE, FREE_STATE, STATE_SIZE, SERIALIZE_STATE,
- * DESERIALIZE_STATE, and BEGIN(op), refuse(p, fmt, ...) and call(p, fn). The handles are the runtime's own
+ * the including file gives first: its FMI version's names (fmi2_names.h, fmi3_names.h), and BEGIN(op),
+ * refuse(p, fmt, ...) and call(p, fn). The handles are the runtime's own
  * pointers, passed through and checked there (fmu_shim.c, fmu_shim3.c: shim_api.h). */
 #ifndef FLEXARM_PROXY_STATE_H
 #define FLEXARM_PROXY_STATE_H

@@ -1,8 +1,8 @@
 /* shim_api.h - the FMI functions both shims implement alike, written once: forwarding a call (FWDC, FWD) and
  * the FMU state functions over the set of handles an instance created (shim_python.h). The including file
- * (fmu_shim.c, fmu_shim3.c) first defines its FMI version's names: ST, ST_OK, ST_WARNING, ST_ERROR, ST_FATAL
- * (status type and values), EXPORT, INSTANCE, STATE, BYTE (types), the functions GET_STATE, SET_STATE,
- * FREE_STATE, STATE_SIZE, SERIALIZE_STATE, DESERIALIZE_STATE, its instance type W (fields real, worst, dead,
+ * (fmu_shim.c, fmu_shim3.c) first includes its FMI version's names (fmi2_names.h, fmi3_names.h: ST, ST_OK,
+ * ST_WARNING, ST_ERROR, ST_FATAL, EXPORT, INSTANCE, STATE, BYTE, GET_STATE, SET_STATE, FREE_STATE, STATE_SIZE,
+ * SERIALIZE_STATE, DESERIALIZE_STATE) and defines its instance type W (fields real, worst, dead,
  * states) and refuse(W *, fmt, ...), which logs an error of the shim's own and returns ST_ERROR. */
 #ifndef FLEXARM_SHIM_API_H
 #define FLEXARM_SHIM_API_H
