@@ -7,15 +7,24 @@ into ``resources/trajectory.npz`` and loaded with ``flexarm.trajectory.load_traj
 ``resources/payload_family.npz``: the law is ``flexarm.payload.PayloadController``, the feedforward scheduled on
 ``payload_mass`` or its online estimate (at the nominal payload without estimation: the ArmController of the
 trajectory itself, the paper's robust controller). tau is direct feedthrough: it is computed from the inputs q, dq set last
-whenever it is read, at the controller's current time (+ time_offset), with the same feedforward lead as
+whenever it is read, at the controller's current time, with the same feedforward lead as
 ``flexarm.simulate.simulate_closed_loop`` (half the DefaultExperiment step).
 
-Masters that exchange every output after the step (libcosim, Jacobi order) read tau at t_k while q, dq are
-still the plant's outputs of t_{k-1}. ``input_delay_steps`` says how old the inputs are: 1 = one step, and
-the controller evaluates Eq. 8 on the joint state ``flexarm.prediction.DelayCompensator`` predicts for t_k
-from them and the torque the master last read (held by the plant over that step); 0 = current; -1 (default)
-= detect: one step when tau is computed after a doStep before any input was set since, else current. A
-Gauss-Seidel master sets q, dq before it reads tau, so it gets exactly what it got without the parameter.
+The trajectory's clock: the trajectory starts at the experiment's start time (fmi2SetupExperiment,
+fmi3EnterInitializationMode), shifted by ``time_offset``, so a master may start at 0, -0.5 s or anywhere.
+
+Input timing: masters that exchange every output after the step (fmpy Jacobi, libcosim, Ecos, a parallel FMU
+container) hand the controller q, dq of t_k while tau is read at t_{k+1}; a Gauss-Seidel master or a
+sequential container hands those of t_{k+1}, with the same calls. The plant's ``measurement_time`` output,
+connected by name to the input of that name, says which: one step old inputs are predicted forward to the
+controller's time by ``flexarm.prediction.DelayCompensator`` (nominal model, the torque the plant held over that
+step), current ones are used as they are. Where measurement_time is not connected (it does not match either),
+the inputs are taken as current and the log says so once: a master one step behind then loses accuracy, never
+stability. ``input_delay_steps`` = 0 or 1 overrides it.
+
+The torque the plant holds over a step is the first tau read after the controller's last doStep (or its
+initialisation): later reads in the same step (Ecos reads every output again after the exchange) return the
+value of the inputs then set and change nothing.
 """
 
 from __future__ import annotations
@@ -36,6 +45,10 @@ from flexarm.trajectory import TrajectoryFileError, load_family, load_trajectory
 
 from . import glue
 
+# measurement_time matches the controller's time (or the step before) to this fraction of the step: both come
+# from the master's clock, which may round differently in the two FMUs (sums of steps, ~1e-12 s)
+AGE_TOLERANCE = 1e-6
+
 
 class RobustController(glue.FlexarmSlave):
     ROLE = "controller"
@@ -47,6 +60,7 @@ class RobustController(glue.FlexarmSlave):
         self.description = ("Robust control law (Eq. 8) with the stable-inversion feedforward (Eq. 7) of the "
                             "paper's circle; tau is direct feedthrough of q, dq")
         self.q, self.dq = self.input_view("q"), self.input_view("dq")
+        self.measurement_time = self.input_view("measurement_time")
         self._t0 = self._time = float(self.build["start_time"])
         self._init_error = None
         self._reference = None  # PayloadFamily of the baked trajectories, once loaded
@@ -60,9 +74,8 @@ class RobustController(glue.FlexarmSlave):
         self._reset_delay_tracking()
 
     def _reset_delay_tracking(self):
-        self._inputs_current = True  # q, dq set since the last doStep (or the start values before the first)
-        self._last_step = None  # size of the last doStep (s): how old inputs not set since are
-        self._tau_read = None  # tau as the master last read it: what the plant holds over the next step
+        self._last_step = None  # size of the last doStep (s): how old one-step-old inputs are
+        self._tau_read = None  # tau as the master first read it since the last doStep: what the plant holds next
         self._held_tau = None  # tau read before the last doStep: what the plant held over it
 
     @staticmethod
@@ -74,12 +87,11 @@ class RobustController(glue.FlexarmSlave):
                 "payload_mass": float(build["nominal_arm"]["payload_mass"]), "payload_estimation": False}
 
     def initial_inputs(self, build):
-        return np.concatenate([np.array(build["q0"], float), np.zeros(self.n_links)])
+        return np.concatenate([np.array(build["q0"], float), np.zeros(self.n_links), [build["start_time"]]])
 
     # ------------------------------------------------------------------------------------ glue hooks
     def _inputs_changed(self):
         self._outputs = None
-        self._inputs_current = True
 
     def _parameters_changed(self):
         self._controller = self._outputs = None
@@ -92,7 +104,7 @@ class RobustController(glue.FlexarmSlave):
 
     def get_real(self, vrs):
         values = super().get_real(vrs)
-        if not self._tau_vrs.isdisjoint(vrs):
+        if self._tau_read is None and not self._tau_vrs.isdisjoint(vrs):
             self._tau_read = self._output_array()[:self.n_links].copy()
         return values
 
@@ -137,9 +149,8 @@ class RobustController(glue.FlexarmSlave):
         unavailable = PayloadControllerOutputs(nan, nan, np.full(2, math.nan), np.full(1, math.nan))
         if not self._ready() or self._built_controller() is None:
             return self.pack(unavailable)
-        p = self.parameters
-        t = self._time + p["time_offset"]
-        if all(map(math.isfinite, self._inputs.tolist())):
+        t = self._trajectory_time()
+        if all(map(math.isfinite, self._inputs[:2 * n].tolist())):
             try:
                 return self.pack(self._controller.outputs(t, *self._joint_state(t)))
             except Exception as exc:
@@ -155,16 +166,37 @@ class RobustController(glue.FlexarmSlave):
             self._error_once(f"reference at t = {t!r} s failed: {type(exc).__name__}: {exc}")
             return self.pack(unavailable)
 
+    def _trajectory_time(self) -> float:
+        """The controller's time on the trajectory's clock: the trajectory starts at the experiment's start."""
+        return self._time - self._t0 + float(self.build["start_time"]) + self.parameters["time_offset"]
+
     def _joint_state(self, t):
         """(q, dq) for Eq. 8 at t: the inputs, or the state predicted from them if they are a step old."""
-        mode = self.parameters["input_delay_steps"]
-        late = mode == 1 or (mode == -1 and not self._inputs_current)
-        if not late or self._held_tau is None:  # before the first step the inputs are the initial state
+        if not self._inputs_one_step_old():
             return self.q, self.dq
-        if mode == -1:
-            self._info_once(f"tau read after doStep before q, dq were set: they are taken as measured one step "
-                            f"({self._last_step:g} s) earlier and the joint state is predicted (input_delay_steps = -1)")
         return self._delay_compensator().current_state(t, self._last_step, self.q, self.dq, self._held_tau)
+
+    def _inputs_one_step_old(self) -> bool:
+        """Whether q, dq are of the previous communication point: as input_delay_steps says, else as
+        measurement_time says (current where it fits neither; logged once)."""
+        if self._held_tau is None:  # before the first step the inputs are the initial state
+            return False
+        mode = self.parameters["input_delay_steps"]
+        if mode != -1:
+            return mode == 1
+        stamp = float(self.measurement_time[0])
+        age = self._time - stamp
+        tolerance = AGE_TOLERANCE * self._last_step
+        if abs(age) <= tolerance:
+            return False
+        if abs(age - self._last_step) <= tolerance:
+            self._info_once("one step old", f"q, dq are one step old (measurement_time = {stamp!r} s at the "
+                            f"controller's time {self._time!r} s): the joint state is predicted to its time")
+            return True
+        self._info_once("unknown age", f"measurement_time = {stamp!r} s fits neither the controller's time "
+                        f"{self._time!r} s nor the step before: q, dq are taken as current (connect the plant's "
+                        f"measurement_time output to this input, or set input_delay_steps)")
+        return False
 
     def _delay_compensator(self) -> DelayCompensator:
         # built when a master one step behind is first seen: a Gauss-Seidel master never needs its model
@@ -173,9 +205,9 @@ class RobustController(glue.FlexarmSlave):
             self._compensator = DelayCompensator(build_model(nominal), TrajectoryInterpolator(trajectory))
         return self._compensator
 
-    def _info_once(self, msg):
-        if msg not in self._reported:
-            self._reported.add(msg)
+    def _info_once(self, key, msg):
+        if key not in self._reported:
+            self._reported.add(key)
             self.rep.info(msg)
 
     # ------------------------------------------------------------------------------------ FMI hooks
@@ -237,14 +269,12 @@ class RobustController(glue.FlexarmSlave):
             return self.rep.error("doStep refused: the controller could not be set up (see the log)")
         self._time = float(current_time) + float(step_size)
         self._outputs = None
-        self._inputs_current = False
         return True
 
     # ------------------------------------------------------------------------------------ FMU state
     def _save(self):
         predictions = self._compensator.state() if self._compensator is not None else ()
         return {"time": np.array([self._time]), "t0": np.array([self._t0]),
-                "inputs_current": np.array([self._inputs_current]),
                 "last_step": np.array([math.nan if self._last_step is None else self._last_step]),
                 "tau_read": self._tau_read, "held_tau": self._held_tau,
                 "prediction_times": np.array([time for time, _ in predictions], float),
@@ -258,9 +288,6 @@ class RobustController(glue.FlexarmSlave):
         if not all(isinstance(t, np.ndarray) and t.dtype.kind == "f" and t.shape == (1,) for t in times) \
                 or not np.isfinite(times[0]).all() or not np.isfinite(times[1]).all():
             raise ValueError(f"time, t0, last_step = {times!r} are not numbers")
-        current = values["inputs_current"]
-        if not (isinstance(current, np.ndarray) and current.shape == (1,)):
-            raise ValueError(f"inputs_current = {current!r} is not one Boolean")
         n = self.n_links
         torques = [values["tau_read"], values["held_tau"]]
         if not all(t is None or (isinstance(t, np.ndarray) and t.dtype.kind == "f" and t.shape == (n,))
@@ -275,7 +302,6 @@ class RobustController(glue.FlexarmSlave):
             raise ValueError(self._init_error)
         self._time, self._t0 = float(times[0][0]), float(times[1][0])
         self._last_step = None if math.isnan(times[2][0]) else float(times[2][0])
-        self._inputs_current = bool(current[0])
         self._tau_read, self._held_tau = (None if t is None else t.copy() for t in torques)
         estimator = _estimator_state(values, n)
         if stamps.size:

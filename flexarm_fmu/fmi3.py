@@ -20,6 +20,9 @@ from pythonfmu3.fmi3slave import Fmi3StepResult
 from . import interface
 from .runtime import load_slave
 
+# pythonfmu3 0.3.4 drops fmi3EnterInitializationMode's startTime; the shim (shim/fmu_shim3.c) hands it over just
+# before, as fmi3SetFloat64 of this value reference, which no variable has and which it refuses from a host
+START_TIME_VR = 2**31 - 1
 _TYPES = {"Real": fmi3_variables.Float64, "Integer": fmi3_variables.Int32, "Boolean": fmi3_variables.Boolean,
           "String": fmi3_variables.String}
 
@@ -76,6 +79,9 @@ def adapter(resources: str, config: dict) -> type:
             return self.slave.get_real(vrs)
 
         def set_float64(self, vrs, values):
+            if list(vrs) == [START_TIME_VR]:  # the shim hands over fmi3EnterInitializationMode's startTime
+                self.setup_experiment(values[0])
+                return
             self.slave.set_real(vrs, values)
 
         def get_int32(self, vrs):
@@ -98,13 +104,11 @@ def adapter(resources: str, config: dict) -> type:
 
         # ------------------------------------------------------------------------ life cycle
         def enter_initialization_mode(self):
-            # pythonfmu3 0.3.4 drops fmi3EnterInitializationMode's startTime and never calls setup_experiment:
-            # the slave keeps the start time it was built with (the DefaultExperiment's, README)
             return self.slave.enter_initialization_mode()
 
         def setup_experiment(self, start_time):
-            self.time = float(start_time)
-            return self.slave.setup_experiment(start_time, None, None)
+            if self.slave.setup_experiment(start_time, None, None):
+                self.time = float(start_time)
 
         def exit_initialization_mode(self):
             return self.slave.exit_initialization_mode()

@@ -113,6 +113,15 @@ class Reporter:
         self._log(msg, Fmi2Status.error)
         return False
 
+    def error_said_before(self):
+        """fmi2Error for a refusal already explained: a message without text, which the libpython shims
+        count for the call's status and do not pass on."""
+        try:
+            self.slave.log(_shared(""), Fmi2Status.error, _CATEGORIES[Fmi2Status.error])
+        except Exception:
+            pass
+        return False
+
 
 def check_step(current_time, step_size) -> str | None:
     """None if (current_time, step_size) is a valid doStep request, else the reason."""
@@ -222,6 +231,8 @@ class FlexarmSlave(Fmi2Slave):
                             for kind in ("input", "output")}
         self._n_outputs = len(self._real_slots["output"])
         self._requests = {}
+        self._refused_at = None  # the FMU's time when its last doStep was refused, else None
+        self._stuck_at = None  # the FMU's time a doStep from another time was last refused at (said once)
         type(self)._live.add(self)
 
     def to_xml(self, model_options=None):
@@ -404,9 +415,21 @@ class FlexarmSlave(Fmi2Slave):
             return self.rep.error(f"doStep refused: {bad}")
         t = self._fmu_time()
         if abs(current_time - t) > TIME_TOLERANCE * max(1.0, abs(t)):
-            return self.rep.error(f"doStep: currentCommunicationPoint {current_time!r} s differs from the FMU's "
-                                  f"time {t!r} s")
-        return self._step(current_time, step_size)
+            return self._clock_mismatch(current_time, t)
+        ok = self._step(current_time, step_size)
+        self._refused_at = None if ok else t
+        return ok
+
+    def _clock_mismatch(self, current_time, t):
+        """doStep from another time than the FMU's: refused, said once while the FMU's clock stays at t."""
+        if self._stuck_at == t:
+            return self.rep.error_said_before()
+        self._stuck_at = t
+        why = (f"its doStep from {t!r} s was refused and the master went on after the error" if self._refused_at == t
+               else "the master's clock and the FMU's differ")
+        return self.rep.error(f"doStep: currentCommunicationPoint {current_time!r} s differs from the FMU's time "
+                              f"{t!r} s ({why}): the FMU's clock does not advance and its outputs stay those of "
+                              f"{t!r} s; every doStep from another time is refused (fmi2Error), said once")
 
     @fmi_call("fmi2Terminate")
     def terminate(self):

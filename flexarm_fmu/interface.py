@@ -88,7 +88,7 @@ VALUE_RULES = {
     "elements": (f"an integer in [1, {MAX_ELEMENTS}] (the limit of elements per link)",
                  lambda v: 1 <= v <= MAX_ELEMENTS),
     "geometry": (" or ".join(map(repr, GEOMETRIES)), lambda v: v in GEOMETRIES),
-    "delay": ("-1 (detect), 0 or 1", lambda v: v in (-1, 0, 1)),
+    "delay": ("-1 (from measurement_time), 0 or 1", lambda v: v in (-1, 0, 1)),
 }
 
 
@@ -150,12 +150,14 @@ PLANT = (
             rule=">0"),
     _scalar("density", "Real", "parameter", "fixed", "mass density of all links (Table 1)", "kg/m3", rule=">0"),
     _joint("motor_inertia", "parameter", "kg.m2", "reflected geared-motor inertia of joint {i}", rule=">=0"),
+    _scalar("measurement_time", "Real", "output", "continuous", "the instant the outputs belong to (the "
+            "plant's time): tells a controller fed by them how old they are", "s"),
 )
 
 CONTROLLER = (
     _joint("q", "input", "rad", "measured joint angle {i}"),
     _joint("dq", "input", "rad/s", "measured joint rate {i}"),
-    _joint("tau", "output", "N.m", "joint torque {i} (Eq. 8)", depends_on=("q", "dq")),
+    _joint("tau", "output", "N.m", "joint torque {i} (Eq. 8)", depends_on=("q", "dq", "measurement_time")),
     _joint("q_ref", "output", "rad", "desired joint angle {i} q_rd"),
     Signal("tip_ref", "Real", "output", "continuous", "end-effector reference {i}", "m", elements=("x", "y")),
     VERSION,
@@ -163,19 +165,22 @@ CONTROLLER = (
     _scalar("Kv", "Real", "parameter", "tunable", "velocity gain (Eq. 8, paper Eq. 30)", "1/s", rule=">=0"),
     _scalar("feedforward", "Boolean", "parameter", "tunable", "include the feedforward terms of Eq. 8"),
     _scalar("feedback", "Boolean", "parameter", "tunable", "include the PD feedback terms of Eq. 8"),
-    _scalar("time_offset", "Real", "parameter", "fixed", "added to the simulation time to read the trajectory",
-            "s", rule="finite"),
+    _scalar("time_offset", "Real", "parameter", "fixed", "shift of the trajectory's clock: the trajectory starts "
+            "at the experiment's start time plus time_offset, whatever the start time", "s", rule="finite"),
     _scalar("feedforward_lead", "Real", "parameter", "fixed", "feedforward read ahead of the sampling instant "
             "(default half the DefaultExperiment step, as flexarm.simulate)", "s", rule=">=0"),
     _scalar("input_delay_steps", "Integer", "parameter", "fixed", "how old the inputs q, dq are when tau is "
-            "read: 0 current, 1 one communication step (predicted forward on the nominal model), -1 detect "
-            "(one step if tau is read after a doStep before new inputs are set)", rule="delay"),
+            "read: 0 current, 1 one communication step (predicted forward on the nominal model), -1 as "
+            "measurement_time says (current when it is not connected)", rule="delay"),
     _scalar("payload_estimate", "Real", "output", "continuous", "payload the feedforward is scheduled on "
             "(payload_mass, or its online estimate; flexarm.payload)", "kg"),
     _scalar("payload_mass", "Real", "parameter", "fixed", "tip payload the arm carries, as far as known: the "
             "feedforward is scheduled on it (within the baked payload family's range)", "kg", rule=">=0"),
     _scalar("payload_estimation", "Boolean", "parameter", "fixed", "estimate the payload online from q, dq and "
             "the own torque, starting from payload_mass (flexarm.payload)"),
+    _scalar("measurement_time", "Real", "input", "continuous", "the instant q, dq were measured (connect the "
+            "plant's measurement_time): with input_delay_steps = -1 it tells whether they are current or one "
+            "step old", "s"),
 )
 
 

@@ -8,6 +8,8 @@ at initialisation.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 import flexarm
@@ -25,9 +27,20 @@ ARM_FIELDS = {"payload_mass": "payload_mass", "n_elements": "n_elements", "geome
               "motor_inertia": "motor_inertia"}
 
 
+class PlantFmuOutputs(NamedTuple):
+    """The plant's outputs and the instant they belong to (s), which masters pass to the controller."""
+
+    q: np.ndarray
+    dq: np.ndarray
+    tip: np.ndarray
+    y: np.ndarray
+    w_tip: np.ndarray
+    measurement_time: np.ndarray  # (1,)
+
+
 class FlexArmPlant(glue.FlexarmSlave):
     ROLE = "plant"
-    OUTPUTS = PlantOutputs
+    OUTPUTS = PlantFmuOutputs
     REJECTED_CONSEQUENCE = "doStep will fail until a valid value is set"
 
     def __init__(self, **kwargs):
@@ -82,7 +95,10 @@ class FlexArmPlant(glue.FlexarmSlave):
         angles = np.cumsum(q)
         lengths = np.array(self.parameters["length"])
         tip = np.array([np.sum(lengths * np.cos(angles)), np.sum(lengths * np.sin(angles))])
-        return self.pack(PlantOutputs(q, np.zeros(self.n_links), tip, q, np.zeros(self.n_links)))
+        return self._packed(PlantOutputs(q, np.zeros(self.n_links), tip, q, np.zeros(self.n_links)), self._t0)
+
+    def _packed(self, outputs: PlantOutputs, time: float) -> np.ndarray:
+        return self.pack(PlantFmuOutputs(*outputs, np.array([time])))
 
     def _build(self):
         arm = self._arm()
@@ -109,7 +125,7 @@ class FlexArmPlant(glue.FlexarmSlave):
         try:
             arm = self._build()
             self._plant = ArmPlant(self._model, np.array(self.parameters["q0"], float), time=self._t0)
-            self._out = self.pack(self._plant.outputs)
+            self._out = self._packed(self._plant.outputs, self._plant.state.time)
             self._init_error = None
             self.rep.info(f"initialised: n_dof = {self._model.n_dof} ({self._model.modes or 'nodal'} coordinates "
                           f"per link), arm hash {arm.parameter_hash()[:16]}, "
@@ -139,7 +155,7 @@ class FlexArmPlant(glue.FlexarmSlave):
         except Exception as exc:
             return self.rep.error(f"doStep from t = {current_time:.6g} s failed with tau = {tau.tolist()} N.m: "
                                   f"{type(exc).__name__}: {exc}")
-        self._out = self.pack(self._plant.outputs)
+        self._out = self._packed(self._plant.outputs, self._plant.state.time)
         return True
 
     # ------------------------------------------------------------------------------------ FMU state
@@ -164,4 +180,4 @@ class FlexArmPlant(glue.FlexarmSlave):
         plant = ArmPlant(self._model, np.array(self.parameters["q0"], float), time=self._t0)
         plant.restore(PlantState.from_vector(vector, self._model.n_dof, self._model.n_links))
         self._plant = plant
-        self._out = self.pack(plant.outputs)
+        self._out = self._packed(plant.outputs, plant.state.time)

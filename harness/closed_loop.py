@@ -29,9 +29,10 @@ def fmu_links(fmu) -> int:
 
 
 def fmu_loop(plant_fmu, controller_fmu, payload_kg: float = 0.0, step: float = 1e-3,
-             coupling: str = "gauss-seidel", stop_time=None, plant_start=None, controller_start=None,
-             progress=None, max_wall_s=None) -> LoopResult:
-    """The closed loop through the two FMUs over their DefaultExperiment window (or to ``stop_time``), the
+             coupling: str = "gauss-seidel", start_time=None, stop_time=None, plant_start=None,
+             controller_start=None, progress=None, max_wall_s=None) -> LoopResult:
+    """The closed loop through the two FMUs over their DefaultExperiment window (or from ``start_time``, to
+    ``stop_time``), the
     plant's ``payload_mass`` set to ``payload_kg``; further start values per component in ``plant_start``,
     ``controller_start`` ({variable name: value}); ``max_wall_s``: see ``harness.master.simulate_system``."""
     n = fmu_links(plant_fmu)
@@ -42,7 +43,7 @@ def fmu_loop(plant_fmu, controller_fmu, payload_kg: float = 0.0, step: float = 1
                   Component("controller", str(controller_fmu), dict(controller_start or {}))]
     record = {role: [v.name for v in interface.variables(role, n)
                      if v.signal.causality == "output" and v.signal.type == "Real"] for role in interface.ROLES}
-    return simulate_system(components, interface.connections(n), step=step, stop_time=stop_time,
+    return simulate_system(components, interface.connections(n), step=step, start_time=start_time, stop_time=stop_time,
                            coupling=coupling, record=record, progress=progress,
                            max_wall_s=max_wall_s)
 

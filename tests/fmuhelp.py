@@ -73,6 +73,7 @@ def messages(since=0):
 Q = interface.names("plant", "q", PAPER_ARM.n_links)
 DQ = interface.names("plant", "dq", PAPER_ARM.n_links)
 TAU = interface.names("plant", "tau", PAPER_ARM.n_links)
+MEASURED = Q + DQ + ["measurement_time"]  # what the plant hands the controller
 
 
 def closed_loop(plant_fmu, ctrl_fmu, n_steps, h=1e-3, t0=-0.5, jacobi=False, plant_dir=None, ctrl_dir=None):
@@ -81,8 +82,8 @@ def closed_loop(plant_fmu, ctrl_fmu, n_steps, h=1e-3, t0=-0.5, jacobi=False, pla
     C, cv, _ = slave(ctrl_fmu, "controller", ctrl_dir)
     init(P, t0, t0 + n_steps * h)
     init(C, t0, t0 + n_steps * h)
-    p_out = [pv[n] for n in Q + DQ]
-    c_in = [cv[n] for n in Q + DQ]
+    p_out = [pv[n] for n in MEASURED]
+    c_in = [cv[n] for n in MEASURED]
     c_tau = [cv[n] for n in TAU]
     p_tau = [pv[n] for n in TAU]
     p_tip = [pv["tip_x"], pv["tip_y"]]

@@ -50,11 +50,11 @@ def test_fmpy_master_jacobi_meets_the_tip_target(built_fmus):
     error = np.hypot(r["plant.tip_x"] - r["controller.tip_ref_x"], r["plant.tip_y"] - r["controller.tip_ref_y"])
     print(f"\nfmpy master Jacobi, whole window: tip error max {error.max():.3g} m")
     assert error.max() < 10e-6
-    assert any("input_delay_steps = -1" in m for _, _, _, m in run.log)  # the detection says what it did
+    assert any("one step old (measurement_time" in m for _, _, _, m in run.log)  # the controller says what it did
 
 
 def test_input_delay_steps_modes(built_fmus, trajectory):
-    """Over 1.5 s in Jacobi order: 1 (told) gives what -1 (detected) gives; 0 (told the inputs are current)
+    """Over 1.5 s in Jacobi order: 1 (told) gives what -1 (from measurement_time) gives; 0 (told the inputs are current)
     is the uncompensated loop, which flexarm.simulate reproduces. In Gauss-Seidel order -1 changes nothing
     (the regression references are bit-identical too)."""
     plant, ctrl = built_fmus["plant"]["path"], built_fmus["controller"]["path"]
@@ -89,7 +89,7 @@ def test_state_restores_the_delay_compensation(built_fmus):
     C, cv, _ = H.slave(ctrl, "c-jstate")
     H.init(P, -0.5)
     H.init(C, -0.5)
-    y_vrs, u_vrs = [pv[x] for x in H.Q + H.DQ], [cv[x] for x in H.Q + H.DQ]
+    y_vrs, u_vrs = [pv[x] for x in H.MEASURED], [cv[x] for x in H.MEASURED]
 
     def drive(t0, n, h=1e-3):
         out = []

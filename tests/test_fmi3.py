@@ -43,7 +43,7 @@ def test_fmi3_fmus_validate_and_declare_units_dependencies_and_time(fmi3_fmus):
     root = ET.fromstring(zipfile.ZipFile(fmi3_fmus["controller"]["path"]).read("modelDescription.xml"))
     vr = {sv.get("name"): sv.get("valueReference") for sv in root.find("ModelVariables")}
     deps = {o.get("valueReference"): o.get("dependencies") for o in root.find("ModelStructure").iter("Output")}
-    assert sorted(deps[vr["tau[1]"]].split()) == sorted(vr[n] for n in H.Q + H.DQ)
+    assert sorted(deps[vr["tau[1]"]].split()) == sorted(vr[n] for n in H.MEASURED)
     assert deps[vr["tip_ref_x"]] == ""
 
 
@@ -65,7 +65,7 @@ def test_fmi3_state_get_set_and_serialize(fmi3_fmus):
     for s in (P, C):
         s.enterInitializationMode(startTime=-0.5)
         s.exitInitializationMode()
-    y_vrs, u_vrs = [pv[x] for x in H.Q + H.DQ], [cv[x] for x in H.Q + H.DQ]
+    y_vrs, u_vrs = [pv[x] for x in H.MEASURED], [cv[x] for x in H.MEASURED]
 
     def drive(t0, n, h=1e-3):
         out = []

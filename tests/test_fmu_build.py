@@ -60,7 +60,7 @@ def test_model_description_content(built_fmus):
     root, names = _md(built_fmus["controller"]["path"])
     svs = {sv.get("name"): (i + 1, sv) for i, sv in enumerate(root.find("ModelVariables"))}
     deps = {int(u.get("index")): u.get("dependencies") for u in root.find("ModelStructure/Outputs")}
-    qdq = sorted(svs[n][0] for n in H.Q + H.DQ)
+    qdq = sorted(svs[n][0] for n in H.MEASURED)
     for n in H.TAU:
         assert sorted(map(int, deps[svs[n][0]].split())) == qdq
     for n in ("q_ref[1]", "tip_ref_x", "tip_ref_y"):

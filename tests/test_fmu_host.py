@@ -66,9 +66,10 @@ def test_c_host_fmi3_closed_loop_and_bad_input(fmi3_fmus, fmpy_final, tmp_path):
                    for line in run.stdout.splitlines()), (function, run.stdout)
 
 
-def _libcosim_runs(plant, ctrl, n_steps, payloads, t0=-0.5):
+def _libcosim_runs(plant, ctrl, n_steps, payloads):
     """The loop under libcosim, once per payload, in a subprocess (libcosim may take the process down on
-    error): {payload: {"ok", "tip_x", "tip_y"}} at libcosim's samples t0 + k h, k = 0 .. n_steps - 1."""
+    error): {payload: {"ok", "tip_x", "tip_y"}} at libcosim's samples k h, k = 0 .. n_steps - 1 (its clock
+    starts at 0, the window's start)."""
     code = f"""
 import json, sys, numpy as np
 from libcosimpy.CosimExecution import CosimExecution
@@ -88,7 +89,6 @@ for payload in {list(payloads)!r}:
     slaves, names = {{"plant": p, "controller": c}}, {{"plant": pv, "controller": cv}}
     for source, output, target, input_ in {interface.connections(3)!r}:
         ex.connect_real_variables(slaves[source], names[source][output], slaves[target], names[target][input_])
-    ex.real_initial_value(c, cv["time_offset"], {t0!r})  # libcosim's clock starts at 0, the window at t0
     ex.real_initial_value(p, pv["payload_mass"], float(payload))
     ts = CosimObserver.create_time_series(buffer_size={n_steps + 10})  # the default keeps 10000 samples
     ex.add_observer(ts)
@@ -113,8 +113,9 @@ def _max_rms(error):
 
 def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
     """libcosim (C++ master, fixed-step Jacobi) runs the paper scenario (Mp = 0 and 5 kg, the whole window,
-    1 ms). It reads tau after the step, before q, dq are set, so the controller takes them as one step old
-    and predicts the joint state (input_delay_steps = -1, detected). Issue 14's targets: at 0 kg the tip
+    1 ms). It reads tau after the step, before q, dq are set: measurement_time tells the controller they are one
+    step old, and it predicts the joint state. libcosim's clock starts at 0,
+    the trajectory at the experiment's start. Issue 14's targets: at 0 kg the tip
     within 10 um of its reference (1.295 mm without the prediction), at 5 kg no worse than the uncompensated
     Jacobi loop (51.19 mm). Its tip-error figures agree with flexarm.simulate's in-process loop to round-off
     when both couple the same way (Jacobi with the same compensation), and the exact tip agrees with the
@@ -132,7 +133,7 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
     t = time.perf_counter()
     with ThreadPoolExecutor(max_workers=1) as pool:  # libcosim's subprocess runs while the references compute
         pending = pool.submit(_libcosim_runs, built_fmus["plant"]["path"], built_fmus["controller"]["path"], n,
-                              (0.0, 5.0), t0=traj.t_start)
+                              (0.0, 5.0))
         references = {payload: {name: simulate_closed_loop(PAPER_ARM, nominal, traj, ControllerSettings(),
                                                            payload=payload, coupling=coupling,
                                                            compensate_delay=compensate)

@@ -35,8 +35,8 @@ def test_closed_loop_matches_in_process_simulation(built_fmus, reference_loop):
 def _drive(P, pv, C, cv, t0, n, h=1e-3):
     out = []
     for k in range(n):
-        y = P.getReal([pv[x] for x in H.Q + H.DQ])
-        C.setReal([cv[x] for x in H.Q + H.DQ], y)
+        y = P.getReal([pv[x] for x in H.MEASURED])
+        C.setReal([cv[x] for x in H.MEASURED], y)
         tau = C.getReal([cv[x] for x in H.TAU])
         P.setReal([pv[x] for x in H.TAU], tau)
         t = t0 + k * h

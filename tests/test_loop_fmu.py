@@ -90,7 +90,6 @@ log_output_level(CosimLogLevel.ERROR)
 ex = CosimExecution.from_step_size(step_size=1_000_000)
 s = ex.add_local_slave(CosimLocalSlave(fmu_path={str(loop_fmu)!r}, instance_name="loop"))
 vr = {{v.name.decode(): v.reference for v in ex.slave_variables(s)}}
-ex.real_initial_value(s, vr["time_offset"], {float(t[0])!r})  # libcosim's clock starts at 0
 ts = CosimObserver.create_time_series(buffer_size={n + 10})
 ex.add_observer(ts)
 for name in ("tip_x", "tip_y"):

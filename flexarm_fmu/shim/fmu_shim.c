@@ -52,6 +52,7 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Statu
         snprintf(w->missing, sizeof w->missing, "%.*s", (int)strcspn(missing, "'\\"), missing);
         return;
     }
+    if (!buf[0]) return;               /* no text: the status of a refusal the slave explained before */
     if (!w->orig.logger || (!w->logging_on && st < fmi2Warning)) return;
     w->orig.logger(w->orig.componentEnvironment, inst, st, cat, "%s", buf);
 }

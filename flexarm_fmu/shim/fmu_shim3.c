@@ -36,6 +36,10 @@
  *   6. imports the slave module itself before the wrapper does (slave_import_problem): where
  *      that fails (a module the host's Python lacks) pythonfmu3 would crash the host; instead one fmi3Error
  *      line names the exception and instantiation returns NULL.
+ *   7. hands fmi3EnterInitializationMode's startTime to the slave (pythonfmu3 drops it) through fmi3SetFloat64
+ *      of START_TIME_VR just before, so the FMU runs from the master's start time as the FMI 2.0 one does.
+ *   A log message without text only counts for the call's status: the slave's fmi3Error for a refusal it
+ *   explained before (not passed on).
  */
 #include "shim_python.h"
 #include "fmi3Functions.h"
@@ -53,6 +57,7 @@ typedef struct {
 static void shim_logger(fmi3InstanceEnvironment env, fmi3Status st, fmi3String cat, fmi3String msg) {
     W *w = (W *)env;
     if (st > w->worst) w->worst = st;
+    if (!msg || !msg[0]) return;       /* no text: the status of a refusal the slave explained before */
     if (!w->log || (!w->logging_on && st < fmi3Warning)) return;
     w->log(w->env, st, cat, msg ? msg : "");
 }
@@ -70,8 +75,16 @@ static fmi3Status refuse(W *w, const char *fmt, ...) {
 #include "shim_api.h"                      /* FWDC, FWD and the FMU state functions (item 4) */
 
 /* ---------------------------------------------------------------- values (item 4: array checks) */
+/* pythonfmu3 0.3.4 drops fmi3EnterInitializationMode's startTime: the shim hands it to the slave before, as the
+ * value of this value reference, which no variable has and which the host may not use (item 7; flexarm_fmu.fmi3) */
+#define START_TIME_VR 2147483647u
+static int uses_start_time_vr(const fmi3ValueReference vr[], size_t nvr) {
+    for (size_t i = 0; i < nvr; i++) if (vr[i] == START_TIME_VR) return 1;
+    return 0;
+}
 #define CHECK_VALUES(name)                                                                              \
     if (NULLS(nvr, vr, v)) return refuse(w, #name ": NULL value reference or value array for %zu variables", nvr); \
+    if (uses_start_time_vr(vr, nvr)) return refuse(w, #name ": value reference %u is no variable of this FMU", START_TIME_VR); \
     if (nv != nvr) return refuse(w, #name ": nValues = %zu for %zu value references (every variable of this " \
                                  "FMU is a scalar)", nv, nvr);
 #define FWD_VALUES(T)                                                                                 \
@@ -201,8 +214,21 @@ FMI3_Export fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_
     return fmi3OK;
 }
 
-FWD(fmi3EnterInitializationMode, (fmi3Instance c, fmi3Boolean td, fmi3Float64 tol, fmi3Float64 t0, fmi3Boolean sd,
-                                  fmi3Float64 t1), (R, td, tol, t0, sd, t1))
+static fmi3Status hand_start_time(W *w, fmi3Float64 t0) {
+    static fmi3SetFloat64TYPE *set = NULL;
+    if (!set) set = (fmi3SetFloat64TYPE *)shim_sym("fmi3SetFloat64");
+    if (!set) return fmi3Fatal;
+    const fmi3ValueReference vr = START_TIME_VR;
+    w->worst = fmi3OK;
+    fmi3Status r = set(w->real, &vr, 1, &t0, 1);
+    if (w->worst > r) r = w->worst;
+    if (r == fmi3Fatal) w->dead = 1;
+    return r;
+}
+FWDC(fmi3EnterInitializationMode, (fmi3Instance c, fmi3Boolean td, fmi3Float64 tol, fmi3Float64 t0, fmi3Boolean sd,
+                                   fmi3Float64 t1), (R, td, tol, t0, sd, t1),
+     fmi3Status handed = hand_start_time(w, t0);
+     if (handed > fmi3Warning) return handed;)
 FWD(fmi3ExitInitializationMode, (fmi3Instance c), (R))
 FWD(fmi3EnterConfigurationMode, (fmi3Instance c), (R))
 FWD(fmi3ExitConfigurationMode, (fmi3Instance c), (R))

@@ -28,6 +28,10 @@ import time
 from importlib.metadata import version
 from pathlib import Path
 
+# imported with this module: an FMU run in this process first would put its vendored pythonfmu (without the
+# builder's binaries) on sys.path, and a builder imported from there builds FMUs without binaries
+from pythonfmu.builder import FmuBuilder
+
 from flexarm.params import PAPER_ARM, ArmParameters
 from flexarm.reference import CircleTrajectory
 from flexarm.trajectory import load_trajectory
@@ -136,8 +140,6 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         modules_file = _imported_file(staged, cache_dir)
         warm_seconds = numba_cache.warm(staging, staged, cache_dir, modules_file)
         with _importing_from(staging, staged):
-            from pythonfmu.builder import FmuBuilder
-
             fmu = FmuBuilder.build_FMU(staged["script"], dest=Path(tmp) / "out", project_files=files,
                                        canGetAndSetFMUstate=True, canSerializeFMUstate=True)
         entries = read_zip(fmu)

@@ -9,15 +9,18 @@ from xml.etree import ElementTree as ET
 
 from flexarm_fmu import interface
 
-MASTERS = ("<p>Masters: the same result under every co-simulation master. A master that exchanges every output "
-           "after the step (libcosim, SSP in libcosim, FMU containers in parallel mode, Jacobi order) reads tau "
-           "at t<sub>k</sub> while q, dq still hold the plant's outputs of t<sub>k-1</sub>. With "
-           "<code>input_delay_steps</code> = -1 (default) the controller detects this (tau read after doStep "
-           "before any input was set) and evaluates Eq. 8 on the joint state predicted for t<sub>k</sub> from "
-           "the nominal model and the torque the master last read; inputs set before tau is read (Gauss-Seidel) "
-           "are used as they are. 1 forces the prediction, 0 switches it off. A master that sets the inputs of "
-           "the next instant before stepping the controller (a sequential FMU container) looks the same and "
-           "needs 0: with -1 the loop then diverges.</p>\n")
+MASTERS = ("<p>Masters: the same result under every co-simulation master, from any start time. The trajectory "
+           "starts at the experiment's start time (shifted by <code>time_offset</code>, default 0). Connect "
+           "every input to the other FMU's output of the same name, including the plant's "
+           "<code>measurement_time</code>: a master that exchanges every output after the step (Jacobi order, "
+           "libcosim, Ecos, an FMU container in parallel mode) hands the controller q, dq of t<sub>k</sub> while "
+           "tau is read at t<sub>k+1</sub>, and measurement_time tells it so; it then evaluates Eq. 8 on the "
+           "joint state predicted for t<sub>k+1</sub> from the nominal model and the torque the plant held. "
+           "Inputs of the same instant (Gauss-Seidel, a sequential container) are used as they are. Without "
+           "measurement_time connected the inputs are taken as current (a master one step behind then tracks "
+           "less closely, and stays stable); <code>input_delay_steps</code> = 1 or 0 overrides it. The torque "
+           "the plant holds is the first tau read after the controller's doStep: reading it again changes "
+           "nothing.</p>\n")
 
 PLATFORMS = ("<p>Platforms: Linux x86-64 only (<code>binaries/linux64</code>), the one platform the project's "
              "tests run the FMUs on (fmpy, libcosim and a C host). On Windows or macOS, run the FMU in a Linux "

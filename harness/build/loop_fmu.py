@@ -5,9 +5,8 @@ from a CSV description written here from the interface table:
 
 * sequential scheduling in the order plant, controller: the plant steps first and its q, dq are set on
   the controller before the controller steps and tau is read, so the controller gets the measurement of
-  the same instant (Gauss-Seidel, no delay). The container sets those inputs before the controller's doStep,
-  which is also what a master that is one step behind does, so the controller's delay detection
-  (``input_delay_steps`` = -1) would take them as one step old: the container sets it to 0 (a START rule);
+  the same instant (Gauss-Seidel, no delay); it knows so from the plant's ``measurement_time``, linked like
+  every other same-named port;
 * outputs (``LOOP_OUTPUTS``): the tip, the tip reference, q and the tip deflections; parameters
   (``LOOP_PARAMETERS``): the payload, the controller's gains and time offset, under the embedded FMUs' names;
 * the toolbox writes no units: they are added to the model description from the interface table, with
@@ -28,9 +27,8 @@ from .model_description import SCHEMA_ORDER
 
 LOOP_IDENTIFIER = "FlexArmLoop"
 LOOP_OUTPUTS = (("plant", "tip"), ("controller", "tip_ref"), ("plant", "q"), ("plant", "w_tip"))
-# time_offset: for tools whose clock starts at 0 (libcosim), as on the controller FMU
+# time_offset shifts the trajectory's clock, as on the controller FMU
 LOOP_PARAMETERS = (("plant", "payload_mass"), ("controller", "Kp"), ("controller", "Kv"), ("controller", "time_offset"))
-CONTROLLER_START = {"input_delay_steps": 0}  # inputs set before the controller's step are current here
 
 
 def container_description(n_links: int) -> str:
@@ -43,7 +41,6 @@ def container_description(n_links: int) -> str:
              for name in interface.names(role, signal, n_links)]
     rows += [f"INPUT;;{name};{fmu[role]};{name}" for role, signal in LOOP_PARAMETERS
              for name in interface.names(role, signal, n_links)]
-    rows += [f"START;{fmu['controller']};{name};{value};" for name, value in CONTROLLER_START.items()]
     return "\n".join(rows) + "\n"
 
 

@@ -74,9 +74,9 @@ int main(int argc, char **argv) {
     int steps = argc > 3 ? atoi(argv[3]) : 1000; double h = argc > 4 ? atof(argv[4]) : 1e-3; double t0 = argc > 5 ? atof(argv[5]) : 0.0;
     static Fmu P, C;
     load(&P, argv[1], "plant"); load(&C, argv[2], "controller");
-    const char *qn[6] = {"q[1]", "q[2]", "q[3]", "dq[1]", "dq[2]", "dq[3]"}, *tn[3] = {"tau[1]", "tau[2]", "tau[3]"};
-    fmi2ValueReference p_q[6], c_q[6], c_tau[3], p_tau[3], p_tip[2] = {vr_of(&P, "tip_x"), vr_of(&P, "tip_y")};
-    for (int i = 0; i < 6; i++) { p_q[i] = vr_of(&P, qn[i]); c_q[i] = vr_of(&C, qn[i]); }
+    const char *qn[7] = {"q[1]", "q[2]", "q[3]", "dq[1]", "dq[2]", "dq[3]", "measurement_time"}, *tn[3] = {"tau[1]", "tau[2]", "tau[3]"};
+    fmi2ValueReference p_q[7], c_q[7], c_tau[3], p_tau[3], p_tip[2] = {vr_of(&P, "tip_x"), vr_of(&P, "tip_y")};
+    for (int i = 0; i < 7; i++) { p_q[i] = vr_of(&P, qn[i]); c_q[i] = vr_of(&C, qn[i]); }
     for (int i = 0; i < 3; i++) { c_tau[i] = vr_of(&C, tn[i]); p_tau[i] = vr_of(&P, tn[i]); }
     Fmu *all[2] = {&P, &C};
     for (int k = 0; k < 2; k++) {
@@ -84,22 +84,22 @@ int main(int argc, char **argv) {
         CHECK(all[k]->enter(all[k]->c));
         CHECK(all[k]->exit_(all[k]->c));
     }
-    double y[6], tau[3], tip[2], t = t0;
+    double y[7], tau[3], tip[2], t = t0;
     for (int n = 0; n < steps; n++) {           /* Gauss-Seidel: plant out -> ctrl in -> ctrl out -> plant in */
-        CHECK(P.getR(P.c, p_q, 6, y));
-        CHECK(C.setR(C.c, c_q, 6, y));
+        CHECK(P.getR(P.c, p_q, 7, y));
+        CHECK(C.setR(C.c, c_q, 7, y));
         CHECK(C.getR(C.c, c_tau, 3, tau));
         CHECK(P.setR(P.c, p_tau, 3, tau));
         CHECK(P.step(P.c, t, h, fmi2True));
         CHECK(C.step(C.c, t, h, fmi2True));
         t = t0 + (n + 1) * h;
         if (steps >= 4 && (n + 1) % (steps / 4) == 0) {  /* 4 progress lines (none for fewer steps) */
-            CHECK(P.getR(P.c, p_q, 6, y)); CHECK(P.getR(P.c, p_tip, 2, tip));
+            CHECK(P.getR(P.c, p_q, 7, y)); CHECK(P.getR(P.c, p_tip, 2, tip));
             printf("t=%.3f q=[%.5f %.5f %.5f] tau=[%.4f %.4f %.4f] tip=(%.4f, %.4f)\n", t, y[0], y[1], y[2],
                    tau[0], tau[1], tau[2], tip[0], tip[1]);
         }
     }
-    CHECK(P.getR(P.c, p_q, 6, y)); CHECK(P.getR(P.c, p_tip, 2, tip));
+    CHECK(P.getR(P.c, p_q, 7, y)); CHECK(P.getR(P.c, p_tip, 2, tip));
     printf("FINAL %.17g %.17g %.17g %.17g %.17g\n", y[0], y[1], y[2], tip[0], tip[1]);
     for (int k = 0; k < 2; k++) { CHECK(all[k]->term(all[k]->c)); all[k]->free_(all[k]->c); }
     printf("OK %d steps\n", steps);

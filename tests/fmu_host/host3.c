@@ -89,31 +89,31 @@ int main(int argc, char **argv) {
     int bad = argc > 6 && strcmp(argv[6], "--bad") == 0;
     static Fmu P, C;
     load(&P, argv[1], "plant"); load(&C, argv[2], "controller");
-    const char *qn[6] = {"q[1]", "q[2]", "q[3]", "dq[1]", "dq[2]", "dq[3]"}, *tn[3] = {"tau[1]", "tau[2]", "tau[3]"};
-    fmi3ValueReference p_q[6], c_q[6], c_tau[3], p_tau[3], p_tip[2] = {vr_in(P.md, "tip_x"), vr_in(P.md, "tip_y")};
-    for (int i = 0; i < 6; i++) { p_q[i] = vr_in(P.md, qn[i]); c_q[i] = vr_in(C.md, qn[i]); }
+    const char *qn[7] = {"q[1]", "q[2]", "q[3]", "dq[1]", "dq[2]", "dq[3]", "measurement_time"}, *tn[3] = {"tau[1]", "tau[2]", "tau[3]"};
+    fmi3ValueReference p_q[7], c_q[7], c_tau[3], p_tau[3], p_tip[2] = {vr_in(P.md, "tip_x"), vr_in(P.md, "tip_y")};
+    for (int i = 0; i < 7; i++) { p_q[i] = vr_in(P.md, qn[i]); c_q[i] = vr_in(C.md, qn[i]); }
     for (int i = 0; i < 3; i++) { c_tau[i] = vr_in(C.md, tn[i]); p_tau[i] = vr_in(P.md, tn[i]); }
     Fmu *all[2] = {&P, &C};
     for (int k = 0; k < 2; k++) {
         CHECK(all[k]->enter(all[k]->c, fmi3False, 0.0, t0, fmi3True, t0 + steps * h));
         CHECK(all[k]->exit_(all[k]->c));
     }
-    double y[6], tau[3], tip[2], t = t0;
+    double y[7], tau[3], tip[2], t = t0;
     for (int n = 0; n < steps; n++) {           /* Gauss-Seidel: plant out -> ctrl in -> ctrl out -> plant in */
-        CHECK(P.getF(P.c, p_q, 6, y, 6));
-        CHECK(C.setF(C.c, c_q, 6, y, 6));
+        CHECK(P.getF(P.c, p_q, 7, y, 7));
+        CHECK(C.setF(C.c, c_q, 7, y, 7));
         CHECK(C.getF(C.c, c_tau, 3, tau, 3));
         CHECK(P.setF(P.c, p_tau, 3, tau, 3));
         CHECK(do_step(&P, t, h));
         CHECK(do_step(&C, t, h));
         t = t0 + (n + 1) * h;
         if (steps >= 4 && (n + 1) % (steps / 4) == 0) {
-            CHECK(P.getF(P.c, p_q, 6, y, 6)); CHECK(P.getF(P.c, p_tip, 2, tip, 2));
+            CHECK(P.getF(P.c, p_q, 7, y, 7)); CHECK(P.getF(P.c, p_tip, 2, tip, 2));
             printf("t=%.3f q=[%.5f %.5f %.5f] tau=[%.4f %.4f %.4f] tip=(%.4f, %.4f)\n", t, y[0], y[1], y[2],
                    tau[0], tau[1], tau[2], tip[0], tip[1]);
         }
     }
-    CHECK(P.getF(P.c, p_q, 6, y, 6)); CHECK(P.getF(P.c, p_tip, 2, tip, 2));
+    CHECK(P.getF(P.c, p_q, 7, y, 7)); CHECK(P.getF(P.c, p_tip, 2, tip, 2));
     printf("FINAL %.17g %.17g %.17g %.17g %.17g\n", y[0], y[1], y[2], tip[0], tip[1]);
     if (bad) bad_input(&P, p_q, t, h);
     for (int k = 0; k < 2; k++) { CHECK(all[k]->term(all[k]->c)); all[k]->free_(all[k]->c); }
