@@ -529,7 +529,7 @@ def cmd_demo(args) -> int:
             ("Jacobi (in process)", "inprocess", "jacobi", False),
             ("Jacobi, predicted (in process)", "inprocess", "jacobi", True),
             ("Gauss-Seidel (FMUs, fmpy master)", "fmu", "gauss-seidel", False),
-            ("Jacobi (FMUs, fmpy master, delay detected)", "fmu", "jacobi", False))
+            ("Jacobi (FMUs, fmpy master)", "fmu", "jacobi", False))
     coupling = {"payloads_kg": [0.0, 5.0], "columns": [{"label": label, "runs": {}} for label, *_ in runs]}
     for payload in (0.0, 5.0):
         for column, (_, engine, scheme, predicted) in zip(coupling["columns"], runs):

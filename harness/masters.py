@@ -249,7 +249,7 @@ def _container(spec):
     container = work / "FlexArmContainer.fmu"
     experiment = read_model_description(str(container)).defaultExperiment
     result = simulate_fmu(str(container), start_values={"payload_mass": spec["payload"]}, output=list(TIP),
-                          output_interval=spec["step"])
+                          output_interval=spec["step"], debug_logging=True)  # the embedded FMUs' messages
     reached = abs(result["time"][-1] - float(experiment.stopTime)) <= 0.5 * spec["step"]
     return result["time"], result["tip_x"], result["tip_y"], reached
 
@@ -257,9 +257,11 @@ def _container(spec):
 def _libcosim(spec):
     from libcosimpy.CosimEnums import CosimVariableType
     from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
     from libcosimpy.CosimSlave import CosimLocalSlave
 
+    log_output_level(CosimLogLevel.WARNING)  # its default, debug, fills the log with the FMI Library's chatter
     step = spec["step"]
     if "ssp" in spec:
         ssp = _ssp_with_payload(spec["ssp"], spec["payload"], Path(spec["work"]) / Path(spec["ssp"]).name)

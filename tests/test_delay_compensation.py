@@ -116,3 +116,42 @@ def test_state_restores_the_delay_compensation(built_fmus):
     for s in (P, C):
         s.terminate()
         s.freeInstance()
+
+
+def test_reading_the_outputs_again_after_the_exchange_changes_nothing(built_fmus):
+    """Ecos' exchange: every output read, the inputs set, every output read again, then doStep. The second read
+    of tau is for the inputs then set (measurement_time: current) and changes nothing: the plant holds the
+    first, and the run equals the plain Jacobi exchange bit for bit (1 s into the motion)."""
+    plant, ctrl = built_fmus["plant"]["path"], built_fmus["controller"]["path"]
+
+    def run(read_again, name):
+        P, pv, _ = H.slave(plant, f"p-{name}")
+        C, cv, _ = H.slave(ctrl, f"c-{name}")
+        H.init(P, -0.5)
+        H.init(C, -0.5)
+        y_vrs, u_vrs = [pv[x] for x in H.MEASURED], [cv[x] for x in H.MEASURED]
+        tau_c, tau_p = [cv[x] for x in H.TAU], [pv[x] for x in H.TAU]
+        tips, first, second = [], [], []
+        for k in range(1500):
+            y, tau = P.getReal(y_vrs), C.getReal(tau_c)
+            C.setReal(u_vrs, y)
+            P.setReal(tau_p, tau)
+            if read_again:
+                first.append(tau)
+                second.append(C.getReal(tau_c))
+            P.doStep(-0.5 + k * 1e-3, 1e-3)
+            C.doStep(-0.5 + k * 1e-3, 1e-3)
+            tips.append(P.getReal([pv["tip_x"], pv["tip_y"]]))
+        for s in (P, C):
+            s.terminate()
+            s.freeInstance()
+        return np.array(tips), np.array(first), np.array(second)
+
+    plain, _, _ = run(False, "once")
+    twice, first, second = run(True, "twice")
+    assert np.array_equal(plain, twice)
+    # the second read is tau from the current inputs, the first from the one-step-old inputs predicted: they
+    # differ by what the prediction misses (measured 3.1e-7 N.m of 20 N.m)
+    miss = np.abs(second - first).max()
+    print(f"\n|tau second read - first read| max {miss:.3g} N.m of |tau| max {np.abs(first).max():.3g} N.m")
+    assert 0 < miss < 1e-6

@@ -132,3 +132,37 @@ def test_controller_trajectory_problems(built_fmus, tmp_path, case, needle):
     assert status == ERROR or (tau is not None and math.isnan(tau[0]))
     assert H.call_status(C.doStep, -0.5, 1e-3)[0] == ERROR
     C.freeInstance()
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_a_master_that_goes_on_after_a_refused_step_is_told_once(built_fmus, fmi3_fmus, fmi):
+    """Ecos ignores doStep's status and steps on: the refused step's reason is logged, the first doStep from a
+    time the FMU has not reached says that its clock stays (Error), and every further one is refused with
+    fmi2Error / fmi3Error without another line."""
+    fmus = built_fmus if fmi == 2 else fmi3_fmus
+    if fmi == 2:
+        C, cv, _ = H.slave(fmus["controller"]["path"], "goes-on")
+        H.init(C, -0.5)
+        set_real, step = C.setReal, lambda t: C.doStep(t, 1e-3)
+    else:
+        from fmpy import extract, read_model_description
+        from fmpy.fmi3 import FMU3Slave
+        d = extract(fmus["controller"]["path"])
+        md = read_model_description(d)
+        cv = {v.name: v.valueReference for v in md.modelVariables}
+        C = FMU3Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName="goes-on-3")
+        C.instantiate(loggingOn=True, logMessage=H.fmi_log().fmi3_callback("goes-on-3"))
+        C.enterInitializationMode(startTime=-0.5)
+        C.exitInitializationMode()
+        set_real, step = C.setFloat64, lambda t: C.doStep(t, 1e-3)
+    mark = len(H.LOG)
+    assert H.call_status(set_real, [cv["Kp"]], [-1.0])[0] == ERROR  # tunable: rejected, doStep now refused
+    statuses = [H.call_status(step, -0.5 + k * 1e-3)[0] for k in range(5)]
+    assert statuses == [ERROR] * 5
+    text = [m for _, _, _, m in H.messages(mark)]
+    stuck = [m for m in text if "does not advance" in m]
+    assert len(stuck) == 1 and "was refused and the master went on" in stuck[0] and "-0.5 s" in stuck[0], text
+    assert sum("doStep refused" in m for m in text) == 1, text
+    C.terminate()
+    C.freeInstance()
