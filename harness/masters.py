@@ -2,9 +2,10 @@
 loop FMU), an fmu-manipulation-toolbox container run in fmpy, and libcosim (the two FMUs, the .ssp).
 
 Nothing is set but the plant's ``payload_mass``, each time through the master's own mechanism: an Ecos
-named parameter set (for an .ssp: an inline ``ssv:ParameterSet`` named ``PARAMETER_SET`` added to the
-plant's ``ssd:ParameterBindings``), a container INPUT set as a start value in fmpy, a libcosim initial
-value or SSD binding. The loop is connected by name (``flexarm_fmu.interface.connections``).
+named parameter set, a container INPUT set as a start value in fmpy, a libcosim initial value; an .ssp
+carries its own (``harness.ssp.write_ssp``'s parameter set ``harness.ssp.PARAMETER_SET``, which Ecos is told
+to apply and libcosim applies by itself). The loop is connected by name
+(``flexarm_fmu.interface.connections``).
 
 Each run is a child process (``sys.executable -c``; these C++ masters may take the process down) working in
 a temporary directory that is also its ``TMPDIR`` (Ecos leaves an ``ecos_ssp_*`` folder per .ssp run there).
@@ -23,8 +24,6 @@ import shutil
 import subprocess
 import sys
 import tempfile
-import xml.etree.ElementTree as ET
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -33,9 +32,8 @@ from fmpy import read_model_description
 from flexarm_fmu import interface
 
 from .closed_loop import fmu_links
-from .ssp import NS, read_experiment
+from .ssp import PARAMETER_SET, read_experiment
 
-PARAMETER_SET = "flexarm_scenario"  # the named parameter set the Ecos runs apply
 TIMEOUT = 3600.0  # s, per run
 LOG_LINES = 40  # lines of the child's output kept in "log"
 ECOS_INIT = "[ecos] [debug] Initializing simulation"
@@ -43,16 +41,21 @@ ECOS_FMU_ERROR = re.compile(r"\[ecos\] \[debug\] \[[^\]]+\] (?:fmi[23])?(?:Error
 TIP = ("tip_x", "tip_y")  # the plant outputs recorded
 
 
-def run_ecos_pair(plant_fmu, controller_fmu, payload, start=0.0, stop=None, step=1e-3, timeout=TIMEOUT) -> dict:
-    """Ecos on the two FMUs (FMI 2.0 or 3.0), its default algorithm, from ``start`` to ``stop`` (default
-    ``start`` plus the plant's DefaultExperiment duration)."""
+def run_ecos_pair(plant_fmu, controller_fmu, payload, start=0.0, stop=None, step=1e-3, unconnected=(),
+                  timeout=TIMEOUT) -> dict:
+    """Ecos on the two FMUs (FMI 2.0 or 3.0), its default algorithm, for ``stop - start`` (default the
+    plant's DefaultExperiment duration). ``start`` goes to the FMUs' initialisation only: Ecos' clock starts
+    at 0 whatever it is. ``unconnected``: signals left out of the connections (e.g. ``("measurement_time",)``)."""
     return _run({"master": "ecos", "plant": str(plant_fmu), "controller": str(controller_fmu),
-                 "payload": float(payload), "start": float(start), "stop": stop, "step": float(step)}, timeout)
+                 "payload": float(payload), "start": float(start), "stop": stop, "step": float(step),
+                 "unconnected": list(unconnected)}, timeout)
 
 
-def run_ecos_ssp(ssp_path, payload, start=0.0, stop=None, step=1e-3, timeout=TIMEOUT) -> dict:
-    """Ecos on an .ssp of the loop (components ``plant`` and ``controller``); ``stop`` defaults to ``start``
-    plus the SSD's DefaultExperiment duration (Ecos itself ignores the DefaultExperiment)."""
+def run_ecos_ssp(ssp_path, start=0.0, stop=None, step=1e-3, timeout=TIMEOUT) -> dict:
+    """Ecos on an .ssp of the loop (components ``plant`` and ``controller``), its parameter set
+    ``PARAMETER_SET`` applied (checked: the plant's ``payload_mass`` reads back as bound); ``stop`` defaults to
+    ``start`` plus the SSD's DefaultExperiment duration (Ecos itself ignores the DefaultExperiment)."""
+    payload = read_experiment(ssp_path)["parameters"]["plant"]["payload_mass"]
     return _run({"master": "ecos", "ssp": str(ssp_path), "payload": float(payload), "start": float(start),
                  "stop": stop, "step": float(step)}, timeout)
 
@@ -64,27 +67,30 @@ def run_ecos_loop(loop_fmu, payload, start=0.0, stop=None, step=1e-3, timeout=TI
                  "stop": stop, "step": float(step)}, timeout)
 
 
-def run_container(plant_fmu, controller_fmu, payload, sequential: bool, fmi=2, step=1e-3,
+def run_container(plant_fmu, controller_fmu, payload, sequential: bool, fmi=2, step=1e-3, unconnected=(),
                   timeout=TIMEOUT) -> dict:
     """An fmu-manipulation-toolbox container of the two FMUs (FMI ``fmi`` interface, the toolbox's defaults
-    but ``sequential``), run by ``fmpy.simulate_fmu`` over its own DefaultExperiment, sampled every ``step``."""
+    but ``sequential``), run by ``fmpy.simulate_fmu`` over its own DefaultExperiment, sampled every ``step``;
+    ``unconnected`` as for ``run_ecos_pair``."""
     return _run({"master": "container", "plant": str(plant_fmu), "controller": str(controller_fmu),
                  "payload": float(payload), "sequential": bool(sequential), "fmi": int(fmi),
-                 "step": float(step)}, timeout)
+                 "step": float(step), "unconnected": list(unconnected)}, timeout)
 
 
-def run_libcosim_pair(plant_fmu, controller_fmu, payload, stop=None, step=1e-3, timeout=TIMEOUT) -> dict:
+def run_libcosim_pair(plant_fmu, controller_fmu, payload, stop=None, step=1e-3, unconnected=(),
+                      timeout=TIMEOUT) -> dict:
     """libcosim on the two FMUs, its clock from 0 to ``stop`` (default the plant's DefaultExperiment
-    duration)."""
+    duration); ``unconnected`` as for ``run_ecos_pair``."""
     return _run({"master": "libcosim", "plant": str(plant_fmu), "controller": str(controller_fmu),
-                 "payload": float(payload), "stop": stop, "step": float(step)}, timeout)
+                 "payload": float(payload), "stop": stop, "step": float(step), "unconnected": list(unconnected)},
+                timeout)
 
 
-def run_libcosim_ssp(ssp_path, payload, stop=None, step=None, timeout=TIMEOUT) -> dict:
-    """libcosim on an .ssp of the loop: from the SSD's DefaultExperiment start (libcosim's default) to ``stop``
-    (default its stop time); ``step`` defaults to the SSD's OSP FixedStepAlgorithm annotation."""
-    return _run({"master": "libcosim", "ssp": str(ssp_path), "payload": float(payload), "stop": stop,
-                 "step": step}, timeout)
+def run_libcosim_ssp(ssp_path, stop=None, step=None, timeout=TIMEOUT) -> dict:
+    """libcosim on an .ssp of the loop, its bindings applied: from the SSD's DefaultExperiment start
+    (libcosim's default) to ``stop`` (default its stop time); ``step`` defaults to the SSD's OSP
+    FixedStepAlgorithm annotation."""
+    return _run({"master": "libcosim", "ssp": str(ssp_path), "stop": stop, "step": step}, timeout)
 
 
 def _run(spec: dict, timeout: float) -> dict:
@@ -141,8 +147,10 @@ def _duration(fmu) -> float:
     return float(experiment.stopTime) - float(experiment.startTime or 0.0)
 
 
-def _pair_connections(plant_fmu) -> list[tuple[str, str, str, str]]:
-    return interface.connections(fmu_links(plant_fmu))
+def _pair_connections(spec) -> list[tuple[str, str, str, str]]:
+    """The loop's connections by name, without those of the signals ``spec["unconnected"]``."""
+    left_out = set(spec.get("unconnected", ()))
+    return [c for c in interface.connections(fmu_links(spec["plant"])) if c[1].split("[")[0] not in left_out]
 
 
 def _ecos(spec):
@@ -151,10 +159,9 @@ def _ecos(spec):
     EcosLib.set_log_level("debug")  # the FMUs' log messages (their errors) reach Ecos' log only at this level
     step, start = spec["step"], spec["start"]
     if "ssp" in spec:
-        ssp = _ssp_with_payload(spec["ssp"], spec["payload"], Path(spec["work"]) / Path(spec["ssp"]).name)
-        info = read_experiment(ssp)
+        info = read_experiment(spec["ssp"])
         duration = info["stop_time"] - info["start_time"]
-        simulation = EcosSimulation(step_size=step, ssp_path=str(ssp))
+        simulation = EcosSimulation(step_size=step, ssp_path=spec["ssp"])
         tip, payload = ["plant::tip_x", "plant::tip_y"], "plant::payload_mass"
     else:
         structure = EcosSimulationStructure()
@@ -165,7 +172,7 @@ def _ecos(spec):
         else:
             for role in interface.ROLES:
                 structure.add_model(role, spec[role])
-            for source, output, target, input_ in _pair_connections(spec["plant"]):
+            for source, output, target, input_ in _pair_connections(spec):
                 structure.make_real_connection(f"{source}::{output}", f"{target}::{input_}")
             duration = _duration(spec["plant"])
             tip, payload = ["plant::tip_x", "plant::tip_y"], "plant::payload_mass"
@@ -186,47 +193,13 @@ def _ecos(spec):
     return t, x, y, True
 
 
-def _ssp_with_payload(ssp_path, payload: float, out: Path) -> Path:
-    """A copy of the .ssp whose ``plant`` component binds ``payload_mass`` in the parameter set
-    ``PARAMETER_SET`` (an inline ``ssd:ParameterBinding``, the last of its ``ssd:ParameterBindings``)."""
-    with zipfile.ZipFile(ssp_path) as z:
-        ssd = z.read("SystemStructure.ssd")
-        prefixes = {}
-        for _, (prefix, uri) in ET.iterparse(z.open("SystemStructure.ssd"), events=("start-ns",)):
-            prefixes[prefix] = uri
-        for prefix, uri in prefixes.items():  # Ecos matches the elements by their literal ssd:/ssv: names
-            ET.register_namespace(prefix, uri)
-        root = ET.fromstring(ssd)
-        plant = root.find("ssd:System/ssd:Elements/ssd:Component[@name='plant']", NS)
-        if plant is None:
-            raise ValueError(f"{ssp_path}: no component 'plant'")
-        bindings = plant.find("ssd:ParameterBindings", NS)
-        if bindings is None:
-            bindings = ET.Element(f"{{{NS['ssd']}}}ParameterBindings")
-            connectors = plant.find("ssd:Connectors", NS)
-            plant.insert(list(plant).index(connectors) + 1 if connectors is not None else 0, bindings)
-        binding = ET.SubElement(bindings, f"{{{NS['ssd']}}}ParameterBinding")
-        values = ET.SubElement(binding, f"{{{NS['ssd']}}}ParameterValues")
-        parameter_set = ET.SubElement(values, f"{{{NS['ssv']}}}ParameterSet", version="1.0", name=PARAMETER_SET)
-        parameter = ET.SubElement(ET.SubElement(parameter_set, f"{{{NS['ssv']}}}Parameters"),
-                                  f"{{{NS['ssv']}}}Parameter", name="payload_mass")
-        ET.SubElement(parameter, f"{{{NS['ssv']}}}Real", value=repr(float(payload)))
-        with zipfile.ZipFile(out, "w") as copy:
-            for entry in z.infolist():
-                if entry.filename == "SystemStructure.ssd":
-                    copy.writestr(entry, ET.tostring(root, encoding="UTF-8", xml_declaration=True))
-                else:
-                    copy.writestr(entry, z.read(entry))
-    return out
-
-
-def _container_description(plant_name: str, controller_name: str, n_links: int) -> str:
-    """The toolbox CSV of the loop: both FMUs, every same-named port linked, the plant's tip as OUTPUTs and
+def _container_description(plant_name: str, controller_name: str, connections) -> str:
+    """The toolbox CSV of the loop: both FMUs, the ``connections`` linked, the plant's tip as OUTPUTs and
     its ``payload_mass`` as an INPUT (a parameter of the container)."""
     files = {"plant": plant_name, "controller": controller_name}
     rows = ["rule;from_fmu;from_port;to_fmu;to_port"] + [f"FMU;{files[role]};;;" for role in interface.ROLES]
     rows += [f"LINK;{files[source]};{output};{files[target]};{input_}"
-             for source, output, target, input_ in interface.connections(n_links)]
+             for source, output, target, input_ in connections]
     rows += [f"OUTPUT;{files['plant']};{name};;{name}" for name in TIP]
     rows += [f"INPUT;;payload_mass;{files['plant']};payload_mass"]
     return "\n".join(rows) + "\n"
@@ -243,7 +216,7 @@ def _container(spec):
     for role in interface.ROLES:
         shutil.copyfile(spec[role], work / names[role])
     description = work / "FlexArmContainer.csv"
-    description.write_text(_container_description(names["plant"], names["controller"], fmu_links(spec["plant"])))
+    description.write_text(_container_description(names["plant"], names["controller"], _pair_connections(spec)))
     Assembly(description.name, default_sequential=spec["sequential"], fmu_directory=work).make_fmu(
         fmi_version=spec["fmi"])
     container = work / "FlexArmContainer.fmu"
@@ -264,10 +237,9 @@ def _libcosim(spec):
     log_output_level(CosimLogLevel.WARNING)  # its default, debug, fills the log with the FMI Library's chatter
     step = spec["step"]
     if "ssp" in spec:
-        ssp = _ssp_with_payload(spec["ssp"], spec["payload"], Path(spec["work"]) / Path(spec["ssp"]).name)
-        info = read_experiment(ssp)
+        info = read_experiment(spec["ssp"])
         step_ns = None if step is None else round(step * 1e9)
-        execution = CosimExecution.from_ssp_file(str(ssp), step_size=step_ns)
+        execution = CosimExecution.from_ssp_file(spec["ssp"], step_size=step_ns)
         plant = execution.slave_index_from_instance_name("plant")
         stop = info["stop_time"] if spec["stop"] is None else spec["stop"]
         step = step or info["step"]
@@ -277,7 +249,7 @@ def _libcosim(spec):
                   for role in interface.ROLES}
         references = {role: {v.name.decode(): v.reference for v in execution.slave_variables(index)}
                       for role, index in slaves.items()}
-        for source, output, target, input_ in _pair_connections(spec["plant"]):
+        for source, output, target, input_ in _pair_connections(spec):
             execution.connect_real_variables(slaves[source], references[source][output], slaves[target],
                                              references[target][input_])
         plant = slaves["plant"]

@@ -3,8 +3,10 @@
 ``write_ssp`` writes a zip with ``SystemStructure.ssd`` at the root and the two FMUs under ``resources/``:
 components ``plant`` and ``controller``, connectors and connections exactly
 ``flexarm_fmu.interface.connections(n)`` for the FMUs' number of links n,
-parameter values as ``ssd:ParameterBindings`` holding an inline ``ssv:ParameterSet`` per component, and a
-``ssd:DefaultExperiment`` carrying the OSP ``FixedStepAlgorithm`` annotation (libcosim reads its step from it).
+parameter values as ``ssd:ParameterBindings`` holding an inline ``ssv:ParameterSet`` per component, all of the
+one name ``PARAMETER_SET`` (the plant's ``payload_mass`` always among them), and a ``ssd:DefaultExperiment``
+carrying the OSP ``FixedStepAlgorithm`` annotation (libcosim reads its step from it). The FMUs start the
+trajectory at whatever start time a tool chooses, so no other value is needed for the paper's run.
 
 What the two tools do with it (fmpy 0.3.32, libcosimpy 0.0.6):
 
@@ -18,7 +20,10 @@ What the two tools do with it (fmpy 0.3.32, libcosimpy 0.0.6):
   from t to t + h (outputs read after doStep), so the last row is stamped stop - h; only connectors are
   recorded (plant q, dq, tau; controller q, dq, tau — no tip_x etc.). ``run_ssp_fmpy`` re-stamps rows to
   t + h by default (``align=True``) so they line up with the master.
-* ``libcosimpy.CosimExecution.from_ssp_file`` applies the inline bindings and takes the step from the
+* Ecos 0.7.2 applies parameter values only from the parameter set named in ``init(start, name)`` (sets of one
+  name in several components are merged; names are the bare variable names), and ignores the
+  DefaultExperiment: ``harness.masters.run_ecos_ssp`` selects ``PARAMETER_SET``.
+* ``libcosimpy.CosimExecution.from_ssp_file`` applies the inline bindings (whatever their set's name) and takes the step from the
   annotation (without it and without ``step_size`` it crashes the process). Its coupling is Jacobi with the
   initial outputs propagated before the first step, i.e. exactly ``simulate_system(coupling="jacobi")``.
   Every variable is observable (time-series observer); the series lacks the final sample, which
@@ -47,6 +52,7 @@ NS = {
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
 }
 COMPONENTS = interface.ROLES
+PARAMETER_SET = "scenario"  # the name of every component's parameter set (tools that select one by name: Ecos)
 SSV_TYPES = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean", "String": "String"}
 
 
@@ -81,7 +87,8 @@ def write_ssp(plant_fmu, controller_fmu, out_path, parameters: dict | None = Non
     """Write the loop as an .ssp. ``out_path`` is the file, or a directory to put ``FlexArmLoop.ssp`` in.
 
     ``parameters``: {"plant": {"payload_mass": 2.5}, "controller": {...}}, or {"plant.payload_mass": 2.5},
-    or bare names meaning the plant. Each is checked against the FMU's modelDescription and typed from it.
+    or bare names meaning the plant. Each is checked against the FMU's modelDescription and typed from it;
+    the plant's ``payload_mass`` defaults to its start value, so the set always says which payload it runs.
     start/stop time default to the plant's DefaultExperiment. Returns the path written."""
     if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
         raise ValueError(f"step = {step!r} s must be a positive number")
@@ -103,6 +110,8 @@ def write_ssp(plant_fmu, controller_fmu, out_path, parameters: dict | None = Non
     if fmus["plant"].name == fmus["controller"].name:
         raise ValueError("plant and controller FMUs must be different files")
     split = _split_parameters(parameters)
+    if "payload_mass" not in split["plant"]:
+        split["plant"]["payload_mass"] = _start_value(descriptions["plant"], "payload_mass")
     elements = []
     for component in COMPONENTS:
         variables = {v.name: v for v in descriptions[component].modelVariables}
@@ -116,7 +125,7 @@ def write_ssp(plant_fmu, controller_fmu, out_path, parameters: dict | None = Non
         if split[component]:
             lines += ["        <ssd:ParameterBindings>", "          <ssd:ParameterBinding>",
                       "            <ssd:ParameterValues>",
-                      f'              <ssv:ParameterSet version="1.0" name="{component}_parameters">',
+                      f'              <ssv:ParameterSet version="1.0" name="{PARAMETER_SET}">',
                       "                <ssv:Parameters>"]
             for name, value in split[component].items():
                 if name not in variables:
@@ -148,6 +157,11 @@ def write_ssp(plant_fmu, controller_fmu, out_path, parameters: dict | None = Non
         for component in COMPONENTS:
             z.write(fmus[component], sources[component])
     return str(out)
+
+
+def _start_value(description, name: str) -> float:
+    (variable,) = [v for v in description.modelVariables if v.name == name]
+    return float(variable.start)
 
 
 def read_experiment(path) -> dict:

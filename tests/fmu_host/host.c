@@ -70,8 +70,9 @@ static int run_loop(int argc, char **argv) { /* the closed loop as one FMU (Flex
 
 int main(int argc, char **argv) {
     if (argc >= 3 && strcmp(argv[1], "--loop") == 0) return run_loop(argc, argv);
-    if (argc < 3) { fprintf(stderr, "usage: %s plant_dir ctrl_dir [steps] [h]\n", argv[0]); return 1; }
+    if (argc < 3) { fprintf(stderr, "usage: %s plant_dir ctrl_dir [steps] [h] [t0] [payload_kg]\n", argv[0]); return 1; }
     int steps = argc > 3 ? atoi(argv[3]) : 1000; double h = argc > 4 ? atof(argv[4]) : 1e-3; double t0 = argc > 5 ? atof(argv[5]) : 0.0;
+    double payload = argc > 6 ? atof(argv[6]) : -1.0;   /* < 0: the plant's own */
     static Fmu P, C;
     load(&P, argv[1], "plant"); load(&C, argv[2], "controller");
     const char *qn[7] = {"q[1]", "q[2]", "q[3]", "dq[1]", "dq[2]", "dq[3]", "measurement_time"}, *tn[3] = {"tau[1]", "tau[2]", "tau[3]"};
@@ -79,6 +80,7 @@ int main(int argc, char **argv) {
     for (int i = 0; i < 7; i++) { p_q[i] = vr_of(&P, qn[i]); c_q[i] = vr_of(&C, qn[i]); }
     for (int i = 0; i < 3; i++) { c_tau[i] = vr_of(&C, tn[i]); p_tau[i] = vr_of(&P, tn[i]); }
     Fmu *all[2] = {&P, &C};
+    if (payload >= 0) { fmi2ValueReference m = vr_of(&P, "payload_mass"); CHECK(P.setR(P.c, &m, 1, &payload)); }
     for (int k = 0; k < 2; k++) {
         CHECK(all[k]->setup(all[k]->c, fmi2False, 0.0, t0, fmi2True, t0 + steps * h));
         CHECK(all[k]->enter(all[k]->c));

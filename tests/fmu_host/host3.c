@@ -84,9 +84,10 @@ static void bad_input(Fmu *P, const fmi3ValueReference vr[6], double t, double h
 }
 
 int main(int argc, char **argv) {
-    if (argc < 3) { fprintf(stderr, "usage: %s plant_dir ctrl_dir [steps] [h] [t0] [--bad]\n", argv[0]); return 1; }
+    if (argc < 3) { fprintf(stderr, "usage: %s plant_dir ctrl_dir [steps] [h] [t0] [--bad | payload_kg]\n", argv[0]); return 1; }
     int steps = argc > 3 ? atoi(argv[3]) : 1000; double h = argc > 4 ? atof(argv[4]) : 1e-3; double t0 = argc > 5 ? atof(argv[5]) : 0.0;
     int bad = argc > 6 && strcmp(argv[6], "--bad") == 0;
+    double payload = argc > 6 && !bad ? atof(argv[6]) : -1.0;   /* < 0: the plant's own */
     static Fmu P, C;
     load(&P, argv[1], "plant"); load(&C, argv[2], "controller");
     const char *qn[7] = {"q[1]", "q[2]", "q[3]", "dq[1]", "dq[2]", "dq[3]", "measurement_time"}, *tn[3] = {"tau[1]", "tau[2]", "tau[3]"};
@@ -94,6 +95,7 @@ int main(int argc, char **argv) {
     for (int i = 0; i < 7; i++) { p_q[i] = vr_in(P.md, qn[i]); c_q[i] = vr_in(C.md, qn[i]); }
     for (int i = 0; i < 3; i++) { c_tau[i] = vr_in(C.md, tn[i]); p_tau[i] = vr_in(P.md, tn[i]); }
     Fmu *all[2] = {&P, &C};
+    if (payload >= 0) { fmi3ValueReference m = vr_in(P.md, "payload_mass"); CHECK(P.setF(P.c, &m, 1, &payload, 1)); }
     for (int k = 0; k < 2; k++) {
         CHECK(all[k]->enter(all[k]->c, fmi3False, 0.0, t0, fmi3True, t0 + steps * h));
         CHECK(all[k]->exit_(all[k]->c));
