@@ -18,7 +18,7 @@ ALLOWED = {
     "flexarm": {"numpy", "scipy", "numba", "matplotlib"},
     "flexarm_fmu": {"numpy", "pythonfmu", "pythonfmu3", "flexarm"},
     "harness": {"numpy", "fmpy", "pythonfmu", "dask", "distributed", "tqdm", "matplotlib", "pyarrow",
-                "libcosimpy", "fmu_manipulation_toolbox", "pythonfmu3", "flexarm", "flexarm_fmu"},
+                "libcosimpy", "ecospy", "fmu_manipulation_toolbox", "pythonfmu3", "flexarm", "flexarm_fmu"},
 }
 
 

@@ -82,6 +82,8 @@ MASTERS = {  # name: (FMI version, run(fmus, payload, loop=, ssp=, tmp=) -> tip 
     "fmpy Jacobi, FMI 3.0": (3, _fmpy("jacobi")),
     "container, sequential, FMI 3.0": (3, _runner(_pair(lambda p, c, m: masters.run_container(
         p, c, m, sequential=True, fmi=3)))),
+    "container, parallel, FMI 3.0": (3, _runner(_pair(lambda p, c, m: masters.run_container(
+        p, c, m, sequential=False, fmi=3)))),
     "Ecos, the pair, FMI 3.0": (3, _runner(_pair(masters.run_ecos_pair), _ecos)),
     "C host from 0, FMI 3.0": (3, _c_host(3)),
 }
