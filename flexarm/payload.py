@@ -13,8 +13,10 @@ the nominal model carrying m, along the family's trajectory at m. At a member's 
 robust controller, to the last bit.
 
 Online estimation (``estimation=True``). The law is evaluated at the current estimate m^ (trajectory rows
-and model both at m^: the model's M, V, g are affine in the payload, a point mass, so the kernel's arrays are
-blended between two payloads). The estimate comes from the joint rows of the equations of motion, which hold
+and model both at m^: the model's M, V, g are affine in the payload, a point mass; in the linear geometry so
+are the kernel's arrays, which are blended between two payloads, and in the quadratic geometry, whose
+foreshortened mass points are not, Eq. 8, linear in M, V, g, is evaluated at 0 and 1 kg and its torques
+blended). The estimate comes from the joint rows of the equations of motion, which hold
 at every instant whatever the controller does:
 
     tau - (M q'' + V + g)_r [no payload]  =  m (M q'' + V + g)_r [1 kg payload alone],   i.e.  y = phi m,
@@ -187,8 +189,9 @@ class PayloadController:
         if self.estimation:
             self._kernel_base = build_model(nominal).kernel
             self._kernel_slope = _kernel_slope(nominal, self._kernel_base)
-            self._kernel_unit = tuple(base + slope if slope is not None else base
-                                      for base, slope in zip(self._kernel_base, self._kernel_slope))
+            self._kernel_unit = (build_model(nominal.replace(payload_mass=1.0)).kernel if self._kernel_slope is None
+                                 else tuple(base + slope if slope is not None else base
+                                            for base, slope in zip(self._kernel_base, self._kernel_slope)))
             self._kp, self._kv = _gain_vectors(settings.Kp, settings.Kv, family.n_joints)
             self.set_state(self.initial_state())
 
@@ -245,12 +248,17 @@ class PayloadController:
         if self.lead != 0.0:
             ahead = np.empty(width)
             family_row(f.packed, j, u, f.t_start, f.step, t + self.lead, ahead)
-        kernel = tuple(base + m * slope if slope is not None else base
-                       for base, slope in zip(self._kernel_base, self._kernel_slope))
         st = self.settings
-        tau = eq8_rows(now, ahead, self.lead, q, dq, self._kp, self._kv, st.feedforward, st.feedback,
-                       st.predict_state, st.feedforward_state == "reference", *kernel)[0]
-        return tau, now, ahead
+
+        def eq8(kernel):
+            return eq8_rows(now, ahead, self.lead, q, dq, self._kp, self._kv, st.feedforward, st.feedback,
+                            st.predict_state, st.feedforward_state == "reference", *kernel)[0]
+
+        if self._kernel_slope is None:  # Eq. 8 is linear in M, V, g, which are affine in the payload
+            at_zero = eq8(self._kernel_base)
+            return at_zero + m * (eq8(self._kernel_unit) - at_zero), now, ahead
+        return eq8(tuple(base + m * slope if slope is not None else base
+                         for base, slope in zip(self._kernel_base, self._kernel_slope))), now, ahead
 
     # The estimator is the controller's only state: a copy of it, and back (FMU get/set state).
     def initial_state(self) -> dict:
@@ -305,10 +313,10 @@ def interpolation_error(family: PayloadFamily, exact: Trajectory) -> dict:
     return out
 
 
-def _kernel_slope(nominal: ArmParameters, base) -> tuple:
-    """d(kernel array)/d(payload) per kernel entry (None where constant): exact, since the payload is a point
-    mass whose terms are linear in its mass; checked at a second payload (the quadratic geometry's compressed
-    mass points are not affine in it and are refused)."""
+def _kernel_slope(nominal: ArmParameters, base) -> tuple | None:
+    """d(kernel array)/d(payload) per kernel entry (None where constant): exact where the arrays are affine in
+    the payload, a point mass whose terms are linear in its mass; checked at a second payload. None where they
+    are not (the quadratic geometry's foreshortened mass points)."""
     one = build_model(nominal.replace(payload_mass=1.0)).kernel
     three = build_model(nominal.replace(payload_mass=3.0)).kernel
     slopes = []
@@ -318,7 +326,6 @@ def _kernel_slope(nominal: ArmParameters, base) -> tuple:
             continue
         slope = b - a
         if not np.allclose(a + 3.0 * slope, c, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(c).max(initial=0)))):
-            raise ValueError(f"the model's {name} is not affine in the payload (geometry {nominal.geometry!r}): "
-                             f"payload estimation needs the linear geometry")
+            return None
         slopes.append(slope if np.any(slope != 0.0) else None)
     return tuple(slopes)

@@ -3,7 +3,8 @@
 Thin adapter: the physics is ``flexarm.plant.ArmPlant`` (the component the in-process loop steps), the
 variables are the table ``interface.PLANT``, the FMI glue is ``glue``. tau is held over each communication
 step and the plant is advanced over whatever step the master asks. The model is built from the parameters
-at initialisation.
+at initialisation. Its outputs carry ``measurement_time``, the instant they belong to (the plant's time),
+which tells a controller fed by them how old they are.
 """
 
 from __future__ import annotations

@@ -76,6 +76,16 @@ def portable_fmi3_fmus(portable_fmus, tmp_path_factory, worker_id):
 
 
 @pytest.fixture(scope="session")
+def loop_fmu(built_fmus, tmp_path_factory):
+    """FlexArmLoop.fmu of the session build (per worker: building it is a zip of the two, ~1 s)."""
+    from harness.build import PLATFORMS, STEP_SIZE
+    from harness.build.loop_fmu import build_loop_fmu
+
+    return build_loop_fmu(tmp_path_factory.mktemp("loop"), built_fmus["plant"]["path"],
+                          built_fmus["controller"]["path"], 3, STEP_SIZE, PLATFORMS)
+
+
+@pytest.fixture(scope="session")
 def loop_fmus(built_fmus):
     """(plant FMU, controller FMU, "real"): the session build, never a stale dist/."""
     return str(built_fmus["plant"]["path"]), str(built_fmus["controller"]["path"]), "real"

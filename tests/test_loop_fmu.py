@@ -10,17 +10,10 @@ import numpy as np
 import pytest
 
 import fmuhelp as H
-from harness.build import PLATFORMS, STEP_SIZE
-from harness.build.loop_fmu import build_loop_fmu
+from harness.build import STEP_SIZE
 from harness.closed_loop import fmu_loop
 
 TOLERANCE = 1e-9  # m, issue 14; measured 0.0 in every host (the same FMUs stepped in the same order)
-
-
-@pytest.fixture(scope="module")
-def loop_fmu(built_fmus, tmp_path_factory):
-    return build_loop_fmu(tmp_path_factory.mktemp("loop"), built_fmus["plant"]["path"],
-                          built_fmus["controller"]["path"], 3, STEP_SIZE, PLATFORMS)
 
 
 @pytest.fixture(scope="module")

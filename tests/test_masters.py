@@ -14,8 +14,7 @@ import pytest
 
 import fmuhelp as H
 from harness import masters
-from harness.build import PLATFORMS, STEP_SIZE
-from harness.build.loop_fmu import build_loop_fmu
+from harness.build import STEP_SIZE
 from harness.closed_loop import fmu_loop
 from harness.ssp import write_ssp
 
@@ -87,12 +86,6 @@ MASTERS = {  # name: (FMI version, run(fmus, payload, loop=, ssp=, tmp=) -> tip 
     "Ecos, the pair, FMI 3.0": (3, _runner(_pair(masters.run_ecos_pair), _ecos)),
     "C host from 0, FMI 3.0": (3, _c_host(3)),
 }
-
-
-@pytest.fixture(scope="module")
-def loop_fmu(built_fmus, tmp_path_factory):
-    return build_loop_fmu(tmp_path_factory.mktemp("masters_loop"), built_fmus["plant"]["path"],
-                          built_fmus["controller"]["path"], 3, STEP_SIZE, PLATFORMS)
 
 
 @pytest.fixture(scope="module")
