@@ -71,6 +71,8 @@ class RobustController(glue.FlexarmSlave):
         self._compensator = None  # DelayCompensator of the nominal model and trajectory, once a delay is seen
         self._nominal_trajectory = None  # (nominal arm, stage-1 trajectory) the compensator is built from
         self._tau_vrs = frozenset(vr for vr, v in self._variables.items() if v.signal.name == "tau")
+        self._stamp_vr = next(vr for vr, v in self._variables.items() if v.signal.name == "measurement_time")
+        self._stamp_set = False  # the master has set measurement_time: its start value is no measurement
         self._reset_delay_tracking()
 
     def _reset_delay_tracking(self):
@@ -101,6 +103,10 @@ class RobustController(glue.FlexarmSlave):
         if self._outputs is None:
             self._outputs = self._compute_outputs()
         return self._outputs
+
+    def set_real(self, vrs, values):
+        super().set_real(vrs, values)
+        self._stamp_set = self._stamp_set or self._stamp_vr in vrs
 
     def get_real(self, vrs):
         values = super().get_real(vrs)
@@ -184,6 +190,10 @@ class RobustController(glue.FlexarmSlave):
         mode = self.parameters["input_delay_steps"]
         if mode != -1:
             return mode == 1
+        if not self._stamp_set:
+            self._info_once("unknown age", "measurement_time is not connected: q, dq are taken as current "
+                            "(connect the plant's measurement_time output to this input, or set input_delay_steps)")
+            return False
         stamp = float(self.measurement_time[0])
         age = self._time - stamp
         tolerance = AGE_TOLERANCE * self._last_step
@@ -274,7 +284,7 @@ class RobustController(glue.FlexarmSlave):
     # ------------------------------------------------------------------------------------ FMU state
     def _save(self):
         predictions = self._compensator.state() if self._compensator is not None else ()
-        return {"time": np.array([self._time]), "t0": np.array([self._t0]),
+        return {"time": np.array([self._time]), "t0": np.array([self._t0]), "stamp_set": np.array([self._stamp_set]),
                 "last_step": np.array([math.nan if self._last_step is None else self._last_step]),
                 "tau_read": self._tau_read, "held_tau": self._held_tau,
                 "prediction_times": np.array([time for time, _ in predictions], float),
@@ -288,6 +298,9 @@ class RobustController(glue.FlexarmSlave):
         if not all(isinstance(t, np.ndarray) and t.dtype.kind == "f" and t.shape == (1,) for t in times) \
                 or not np.isfinite(times[0]).all() or not np.isfinite(times[1]).all():
             raise ValueError(f"time, t0, last_step = {times!r} are not numbers")
+        stamp_set = values["stamp_set"]
+        if not (isinstance(stamp_set, np.ndarray) and stamp_set.dtype.kind == "b" and stamp_set.shape == (1,)):
+            raise ValueError(f"stamp_set = {stamp_set!r} is not one Boolean")
         n = self.n_links
         torques = [values["tau_read"], values["held_tau"]]
         if not all(t is None or (isinstance(t, np.ndarray) and t.dtype.kind == "f" and t.shape == (n,))
@@ -302,6 +315,7 @@ class RobustController(glue.FlexarmSlave):
             raise ValueError(self._init_error)
         self._time, self._t0 = float(times[0][0]), float(times[1][0])
         self._last_step = None if math.isnan(times[2][0]) else float(times[2][0])
+        self._stamp_set = bool(stamp_set[0])
         self._tau_read, self._held_tau = (None if t is None else t.copy() for t in torques)
         estimator = _estimator_state(values, n)
         if stamps.size:

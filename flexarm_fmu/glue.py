@@ -232,7 +232,7 @@ class FlexarmSlave(Fmi2Slave):
         self._n_outputs = len(self._real_slots["output"])
         self._requests = {}
         self._refused_at = None  # the FMU's time when its last doStep was refused, else None
-        self._stuck_at = None  # the FMU's time a doStep from another time was last refused at (said once)
+        self._stuck_at = None  # (FMU time, requested time) of the last doStep refused for another time
         type(self)._live.add(self)
 
     def to_xml(self, model_options=None):
@@ -421,10 +421,11 @@ class FlexarmSlave(Fmi2Slave):
         return ok
 
     def _clock_mismatch(self, current_time, t):
-        """doStep from another time than the FMU's: refused, said once while the FMU's clock stays at t."""
-        if self._stuck_at == t:
+        """doStep from another time than the FMU's: refused; said once while the FMU's clock stays at t and the
+        master's goes on (each request later than the one before), as a master that ignores the error does."""
+        stuck, self._stuck_at = self._stuck_at, (t, current_time)
+        if stuck is not None and stuck[0] == t and current_time > stuck[1]:
             return self.rep.error_said_before()
-        self._stuck_at = t
         why = (f"its doStep from {t!r} s was refused and the master went on after the error" if self._refused_at == t
                else "the master's clock and the FMU's differ")
         return self.rep.error(f"doStep: currentCommunicationPoint {current_time!r} s differs from the FMU's time "

@@ -66,7 +66,8 @@ def test_model_descriptions_follow_the_table(arm):
     tau = [v for v in md.outputs if v.variable.name.startswith("tau[")]
     assert len(tau) == n
     assert all(sorted(d.name for d in u.dependencies) == sorted(interface.names("controller", "q", n)
-                                                                 + interface.names("controller", "dq", n)) for u in tau)
+                                                                 + interface.names("controller", "dq", n)
+                                                                 + ["measurement_time"]) for u in tau)
     assert f"Planar {n}-link" in read_model_description(plant).description
 
 
@@ -82,10 +83,10 @@ def test_plant_open_loop_through_the_master_is_the_in_process_plant(arm):
                           record={"plant": outputs})
     assert run.completed, run.message
     plant = ArmPlant(build_model(params), trajectory.q_rd[0], time=trajectory.t_start)
-    rows = [np.concatenate(plant.outputs)]
+    rows = [np.concatenate([*plant.outputs, [plant.state.time]])]  # the FMU's outputs end with measurement_time
     for _ in range(len(run.result) - 1):
         plant.step(tau, STEP)
-        rows.append(np.concatenate(plant.outputs))
+        rows.append(np.concatenate([*plant.outputs, [plant.state.time]]))
     fmu_rows = np.stack([run.result[f"plant.{name}"] for name in outputs], axis=1)
     assert np.array_equal(fmu_rows, np.array(rows))
     assert np.ptp(run.result["plant.q[1]"]) > 1e-3  # the torques really moved it
