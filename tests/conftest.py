@@ -101,10 +101,18 @@ def reference_loop():
 
 
 SHARED_BUILDS = {"built_fmus", "fmi3_fmus", "portable_fmus", "portable_fmi3_fmus"}
+PORTABLE_BUILDS = {"portable_fmus", "portable_fmi3_fmus"}
+# s: the limit of a test whose setup may build the portable FMUs (the bundle from nothing in a fresh clone:
+# measured 80 s warm, over 300 s cold with the other worker and other jobs busy on the 2 cores)
+PORTABLE_BUILD_TIMEOUT = 1200
 
 
 def pytest_collection_modifyitems(items):
     """The tests that use the shared FMU builds first (otherwise in collection order): pytest-xdist's work
     stealing gives the first worker the front of the list, so the build starts at once while the other worker
-    begins with the tests that need no FMU instead of waiting for it."""
+    begins with the tests that need no FMU instead of waiting for it. Tests that may build the portable FMUs
+    get ``PORTABLE_BUILD_TIMEOUT``."""
     items.sort(key=lambda item: not SHARED_BUILDS & set(getattr(item, "fixturenames", ())))
+    for item in items:
+        if PORTABLE_BUILDS & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.timeout(PORTABLE_BUILD_TIMEOUT))
