@@ -18,6 +18,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 
 import numpy as np
 
@@ -71,10 +72,11 @@ def cycles(fmu: str, n: int, warmup: int, collect: bool = False) -> dict:
 def measure(fmu, n: int = 1000, warmup: int = 200, collect: bool = False) -> dict:
     """``cycles`` in a fresh interpreter (the result as a dict); the warm-up is at most a fifth of the cycles."""
     warmup = min(warmup, n // 5)
-    proc = subprocess.run([sys.executable, "-m", "harness.leak", str(fmu), str(n), str(warmup)]
-                          + (["collect"] if collect else []),
-                          capture_output=True, text=True, check=True,
-                          env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+    with tempfile.TemporaryDirectory(prefix="flexarm_leak_") as tmp:  # the child unzips the FMU there
+        proc = subprocess.run([sys.executable, "-m", "harness.leak", str(fmu), str(n), str(warmup)]
+                              + (["collect"] if collect else []),
+                              capture_output=True, text=True, check=True,
+                              env={**os.environ, "OPENBLAS_NUM_THREADS": "1", "TMPDIR": tmp})
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 

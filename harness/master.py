@@ -21,8 +21,12 @@ result says where and why it stopped (fmpy itself returns a truncated result sil
 
 from __future__ import annotations
 
+import atexit
 import ctypes
 import math
+import os
+import shutil
+import tempfile
 import time as _time
 from ctypes import byref
 from dataclasses import dataclass, field
@@ -117,6 +121,22 @@ def _typed(value, kind: str):
     return number
 
 
+_UNZIPPED: dict[tuple, str] = {}  # FMU file (path, size, mtime) -> its unzipped copy
+
+
+def unzipped(path) -> str:
+    """The FMU file unzipped once per process, removed when the process exits: a Python FMU's modules stay
+    imported after its instance is freed, and are imported from there (a portable FMU unzips to ~300 MB, which
+    an unzip per run left behind in the temporary directory)."""
+    status = os.stat(path)
+    key = (os.path.abspath(path), status.st_size, status.st_mtime_ns)
+    if key not in _UNZIPPED:
+        if not _UNZIPPED:
+            atexit.register(lambda: [shutil.rmtree(d, ignore_errors=True) for d in _UNZIPPED.values()])
+        _UNZIPPED[key] = extract(str(path), unzipdir=tempfile.mkdtemp(prefix="flexarm_fmu_"))
+    return _UNZIPPED[key]
+
+
 class _Instance:
     def __init__(self, component: Component, start_time: float, stop_time: float):
         self.name = component.name
@@ -124,7 +144,7 @@ class _Instance:
         self.variables = {v.name: v for v in self.description.modelVariables}
         self.fmi3 = self.description.fmiVersion.startswith("3.")  # fmpy's FMU3Slave
         slave_class = FMU3Slave if self.fmi3 else FMU2Slave
-        self.slave = slave_class(guid=self.description.guid, unzipDirectory=extract(component.path),
+        self.slave = slave_class(guid=self.description.guid, unzipDirectory=unzipped(component.path),
                                  modelIdentifier=self.description.coSimulation.modelIdentifier,
                                  instanceName=component.name)
         if self.fmi3:  # fmpy keeps this callback with the slave; messages join the FMI 2.0 ones

@@ -100,6 +100,12 @@ def reference_loop():
                                 t_end=trajectory.t_start + 1.5)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _unzip_into_pytest_temp(tmp_path_factory):
+    """fmuhelp.extract unzips under pytest's base temp (kept for the last 3 runs, then removed)."""
+    fmuhelp.EXTRACT_DIR = str(tmp_path_factory.mktemp("unzipped"))
+
+
 SHARED_BUILDS = {"built_fmus", "fmi3_fmus", "portable_fmus", "portable_fmi3_fmus"}
 PORTABLE_BUILDS = {"portable_fmus", "portable_fmi3_fmus"}
 # s: the limit of a test whose setup may build the portable FMUs (the bundle from nothing in a fresh clone:

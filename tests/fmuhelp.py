@@ -29,13 +29,17 @@ NOMINAL = PAPER_ARM.replace(payload_mass=0.0)
 LOG = fmi_log().messages  # (instance, status, category, message)
 CALLBACKS = fmi_log().callbacks
 _EXTRACTED: dict[str, str] = {}
+EXTRACT_DIR = None  # where extract unzips (conftest: under pytest's base temp, which pytest rotates)
 
 
 def extract(fmu) -> str:
+    """The FMU unzipped, once per process."""
+    import tempfile
+
     from fmpy import extract as _extract
     key = str(fmu)
     if key not in _EXTRACTED:
-        _EXTRACTED[key] = _extract(key)
+        _EXTRACTED[key] = _extract(key, unzipdir=tempfile.mkdtemp(prefix="fmu_", dir=EXTRACT_DIR))
     return _EXTRACTED[key]
 
 

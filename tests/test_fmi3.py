@@ -14,9 +14,9 @@ MESSAGES = []
 
 
 def _slave(fmu, name):
-    from fmpy import extract, read_model_description
+    from fmpy import read_model_description
     from fmpy.fmi3 import FMU3Slave
-    d = extract(str(fmu))
+    d = H.extract(fmu)
     md = read_model_description(d)
     s = FMU3Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
     s.instantiate(loggingOn=True, logMessage=_log)

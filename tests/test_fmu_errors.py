@@ -145,9 +145,9 @@ def test_a_master_that_goes_on_after_a_refused_step_is_told_once(built_fmus, fmi
         H.init(C, -0.5)
         set_real, step = C.setReal, lambda t: C.doStep(t, 1e-3)
     else:
-        from fmpy import extract, read_model_description
+        from fmpy import read_model_description
         from fmpy.fmi3 import FMU3Slave
-        d = extract(fmus["controller"]["path"])
+        d = H.extract(fmus["controller"]["path"])
         md = read_model_description(d)
         cv = {v.name: v.valueReference for v in md.modelVariables}
         C = FMU3Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
