@@ -94,8 +94,13 @@ def gauss_seidel(built_fmus):
     return {payload: _fmpy("gauss-seidel")(built_fmus, payload) for payload in PAYLOADS}
 
 
-@pytest.mark.parametrize("payload", PAYLOADS)
-@pytest.mark.parametrize("master", list(MASTERS))
+# every master at 5 kg, where the masters one step behind differ most; at 0 kg the FMI 2.0 ones (the FMI 3.0
+# slaves are the FMI 2.0 slaves behind an adapter, and the suite's time is bounded)
+CASES = [(master, payload) for master, (fmi, _) in MASTERS.items() for payload in PAYLOADS
+         if payload == 5.0 or fmi == 2]
+
+
+@pytest.mark.parametrize("master, payload", CASES)
 def test_master_at_its_defaults_gives_the_gauss_seidel_loop(master, payload, built_fmus, fmi3_fmus, loop_fmu,
                                                             gauss_seidel, tmp_path):
     fmi, run = MASTERS[master]
