@@ -94,10 +94,11 @@ def gauss_seidel(built_fmus):
     return {payload: _fmpy("gauss-seidel")(built_fmus, payload) for payload in PAYLOADS}
 
 
-# every master at 5 kg, where the masters one step behind differ most; at 0 kg the FMI 2.0 ones (the FMI 3.0
-# slaves are the FMI 2.0 slaves behind an adapter, and the suite's time is bounded)
+# every master at 5 kg, where the masters one step behind differ most (and an .ssp must apply its payload); at
+# 0 kg the FMI 2.0 pairs and the loop FMU (the FMI 3.0 slaves are the FMI 2.0 slaves behind an adapter, an .ssp
+# is its pair under the same master, and the suite's time is bounded)
 CASES = [(master, payload) for master, (fmi, _) in MASTERS.items() for payload in PAYLOADS
-         if payload == 5.0 or fmi == 2]
+         if payload == 5.0 or (fmi == 2 and ".ssp" not in master)]
 
 
 @pytest.mark.parametrize("master, payload", CASES)
