@@ -190,8 +190,7 @@ class PayloadController:
             self._kernel_base = build_model(nominal).kernel
             self._kernel_slope = _kernel_slope(nominal, self._kernel_base)
             self._kernel_unit = (build_model(nominal.replace(payload_mass=1.0)).kernel if self._kernel_slope is None
-                                 else tuple(base + slope if slope is not None else base
-                                            for base, slope in zip(self._kernel_base, self._kernel_slope)))
+                                 else self._blended_kernel(1.0))
             self._kp, self._kv = _gain_vectors(settings.Kp, settings.Kv, family.n_joints)
             self.set_state(self.initial_state())
 
@@ -257,8 +256,12 @@ class PayloadController:
         if self._kernel_slope is None:  # Eq. 8 is linear in M, V, g, which are affine in the payload
             at_zero = eq8(self._kernel_base)
             return at_zero + m * (eq8(self._kernel_unit) - at_zero), now, ahead
-        return eq8(tuple(base + m * slope if slope is not None else base
-                         for base, slope in zip(self._kernel_base, self._kernel_slope))), now, ahead
+        return eq8(self._blended_kernel(m)), now, ahead
+
+    def _blended_kernel(self, m: float) -> tuple:
+        """The kernel arrays at payload m, where they are affine in it (``_kernel_slope``)."""
+        return tuple(base + m * slope if slope is not None else base
+                     for base, slope in zip(self._kernel_base, self._kernel_slope))
 
     # The estimator is the controller's only state: a copy of it, and back (FMU get/set state).
     def initial_state(self) -> dict:

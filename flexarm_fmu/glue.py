@@ -97,8 +97,11 @@ class Reporter:
         self.name = name
 
     def _log(self, msg, status):
+        self._send(f"{self.name}: {msg}", status)
+
+    def _send(self, text, status):
         try:
-            self.slave.log(_shared(f"{self.name}: {msg}"), status, _CATEGORIES[status])
+            self.slave.log(_shared(text), status, _CATEGORIES[status])
         except Exception:  # logging must never turn into fmi2Fatal
             pass
 
@@ -116,10 +119,7 @@ class Reporter:
     def error_said_before(self):
         """fmi2Error for a refusal already explained: a message without text, which the libpython shims
         count for the call's status and do not pass on."""
-        try:
-            self.slave.log(_shared(""), Fmi2Status.error, _CATEGORIES[Fmi2Status.error])
-        except Exception:
-            pass
+        self._send("", Fmi2Status.error)
         return False
 
 

@@ -23,9 +23,10 @@ What the two tools do with it (fmpy 0.3.32, libcosimpy 0.0.6):
 * Ecos 0.7.2 applies parameter values only from the parameter set named in ``init(start, name)`` (sets of one
   name in several components are merged; names are the bare variable names), and ignores the
   DefaultExperiment: ``harness.masters.run_ecos_ssp`` selects ``PARAMETER_SET``.
-* ``libcosimpy.CosimExecution.from_ssp_file`` applies the inline bindings (whatever their set's name) and takes the step from the
-  annotation (without it and without ``step_size`` it crashes the process). Its coupling is Jacobi with the
-  initial outputs propagated before the first step, i.e. exactly ``simulate_system(coupling="jacobi")``.
+* ``libcosimpy.CosimExecution.from_ssp_file`` applies the inline bindings (whatever their set's name) and
+  takes the step from the annotation (without it and without ``step_size`` it crashes the process). Its
+  coupling is Jacobi with the initial outputs propagated before the first step, i.e. exactly
+  ``simulate_system(coupling="jacobi")``.
   Every variable is observable (time-series observer); the series lacks the final sample, which
   ``run_ssp_libcosim`` appends from a last-value observer.
 """

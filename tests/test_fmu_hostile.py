@@ -42,21 +42,22 @@ def _run_all(dirs, results):
         todo = [c for c in todo if c not in results]
 
 
+def _results_of(kind, fmus):
+    """Every case's outcome for the FMU pair ``fmus``, run once per module and ``kind``."""
+    if not _RESULTS[kind]:
+        _run_all([H.extract(fmus["plant"]["path"]), H.extract(fmus["controller"]["path"])], _RESULTS[kind])
+    return _RESULTS[kind]
+
+
 @pytest.fixture(scope="module")
 def results(built_fmus):
-    if not _RESULTS["lean"]:
-        _run_all([H.extract(built_fmus["plant"]["path"]), H.extract(built_fmus["controller"]["path"])],
-                 _RESULTS["lean"])
-    return _RESULTS["lean"]
+    return _results_of("lean", built_fmus)
 
 
 @pytest.fixture(scope="module")
 def portable_results(portable_fmus):
     """The same cases through the portable FMUs' proxies (the slaves in their own processes)."""
-    if not _RESULTS["portable"]:
-        _run_all([H.extract(portable_fmus["plant"]["path"]), H.extract(portable_fmus["controller"]["path"])],
-                 _RESULTS["portable"])
-    return _RESULTS["portable"]
+    return _results_of("portable", portable_fmus)
 
 
 @pytest.mark.parametrize("case", hostile_cases.CASES)
