@@ -2,7 +2,7 @@
 
 An FMU's ``resources/`` holds this package and ``flexarm`` copied verbatim under names unique to the FMU's
 role and sources (``flexarm_fmu_plant_<hash>``, ``flexarm_plant_<hash>``), ``build.json`` (the build
-configuration) and the entry module pythonfmu imports (``flexarm_fmu.entry``). Several FMUs share one
+configuration) and the entry module pythonfmu imports (``flexarm_fmu.fmi2_entry``). Several FMUs share one
 interpreter and one module cache (pythonfmu), so FMUs built from different versions of the sources must not
 meet under one module name; the unique names keep them apart without editing any source text:
 

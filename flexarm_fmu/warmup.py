@@ -10,7 +10,7 @@ integrator kernels would otherwise be compiled at a Jacobi master's first step, 
 calls is then compiled and cached next to the vendored sources, from where the build ships it (numba's cache is keyed by
 the module's unique name and the sources' mtime, which the build fixes and the FMU pins again at start-up).
 ``MODULES_JSON``: where to write the files of every module the run imported (what a portable FMU's bundled
-Python must carry, ``harness.build.portable``).
+Python must carry, ``harness.fmu_build.portable``).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """Command line: ``flexarm <command>`` (installed as the ``flexarm`` console script), on top of everything it
-drives: the library (``flexarm``), the FMU build (``harness.build``), the master, SSP, batch, regression and
+drives: the library (``flexarm``), the FMU build (``harness.fmu_build``), the master, SSP, batch, regression and
 benchmarks (``harness``). Errors print one readable line and exit non-zero.
 
 Options that describe the arm and the stage-1 circle are added by :func:`add_arm_options` and read by
@@ -100,7 +100,7 @@ def _default_joints(n_links: int) -> list[float]:
 def _fmus(out=DIST, fmi: int = 2) -> tuple[str, str]:
     """The default FMUs in ``out`` (FMI 3.0: in ``out/fmi3``), built (or refreshed from the cache in out/cache)
     first."""
-    from .build import build_fmus
+    from .fmu_build import build_fmus
 
     built = build_fmus(out)
     if fmi == 3:  # after the FMI 2.0 build, whose compiled kernels it reuses
@@ -366,8 +366,8 @@ def cmd_build(args) -> int:
     """Both FMUs and the SSP of the loop into ``--out``."""
     from flexarm.trajectory import load_trajectory
 
-    from .build import PLATFORMS, STEP_SIZE, build_fmus
-    from .build.loop_fmu import build_loop_fmu
+    from .fmu_build import PLATFORMS, STEP_SIZE, build_fmus
+    from .fmu_build.loop_fmu import build_loop_fmu
     from .ssp import write_ssp
 
     cache = args.cache or Path(args.out) / "cache"
@@ -404,7 +404,7 @@ def cmd_build(args) -> int:
 def _payload_list(text: str | None) -> tuple[float, ...]:
     """--payloads: "0,1,2,3,4,5" or a range "START:STOP:COUNT" (COUNT evenly spaced values, both ends
     included); None: the default family."""
-    from .build.trajectories import DEFAULT_PAYLOADS
+    from .fmu_build.trajectories import DEFAULT_PAYLOADS
 
     if text is None:
         return DEFAULT_PAYLOADS
@@ -617,7 +617,7 @@ def cmd_bench(args) -> int:
         import statistics
         import tempfile
 
-        from .build import build_fmus
+        from .fmu_build import build_fmus
 
         walls = []
         for _ in range(args.build):  # warm: the stage-1 trajectory and the compiled kernels from dist/cache
@@ -643,7 +643,7 @@ def cmd_bench(args) -> int:
         import tempfile
 
         from .bench import format_portable_benchmark, portable_benchmark
-        from .build import build_fmus
+        from .fmu_build import build_fmus
 
         with tempfile.TemporaryDirectory(prefix="flexarm_portable_") as tmp:  # the lean ones are dist/'s
             built = build_fmus(tmp, cache_dir=Path(DIST) / "cache", portable=True)
@@ -737,7 +737,7 @@ def cmd_summary(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .build import PLANT_GEOMETRY
+    from .fmu_build import PLANT_GEOMETRY
 
     parser = argparse.ArgumentParser(prog="flexarm", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from flexarm_fmu import interface
 
-from .build.loop_fmu import LOOP_IDENTIFIER, LOOP_OUTPUTS, LOOP_PARAMETERS
+from .fmu_build.loop_fmu import LOOP_IDENTIFIER, LOOP_OUTPUTS, LOOP_PARAMETERS
 
 __all__ = ["write_report"]
 

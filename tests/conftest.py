@@ -52,8 +52,8 @@ def fmi3_fmus(built_fmus, tmp_path_factory, worker_id):
 
 def _portable_build(directory):
     """The portable plant, controller (FMI 2.0) and loop FMU of the paper scenario."""
-    from harness.build import PLATFORMS, STEP_SIZE
-    from harness.build.loop_fmu import build_loop_fmu
+    from harness.fmu_build import PLATFORMS, STEP_SIZE
+    from harness.fmu_build.loop_fmu import build_loop_fmu
 
     built = fmuhelp.build(directory, portable=True)
     built["loop"] = build_loop_fmu(directory, built["plant"]["path"], built["controller"]["path"], 3, STEP_SIZE,
@@ -78,8 +78,8 @@ def portable_fmi3_fmus(portable_fmus, tmp_path_factory, worker_id):
 @pytest.fixture(scope="session")
 def loop_fmu(built_fmus, tmp_path_factory):
     """FlexArmLoop.fmu of the session build (per worker: building it is a zip of the two, ~1 s)."""
-    from harness.build import PLATFORMS, STEP_SIZE
-    from harness.build.loop_fmu import build_loop_fmu
+    from harness.fmu_build import PLATFORMS, STEP_SIZE
+    from harness.fmu_build.loop_fmu import build_loop_fmu
 
     return build_loop_fmu(tmp_path_factory.mktemp("loop"), built_fmus["plant"]["path"],
                           built_fmus["controller"]["path"], 3, STEP_SIZE, PLATFORMS)

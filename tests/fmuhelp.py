@@ -17,9 +17,9 @@ import numpy as np
 from flexarm.params import PAPER_ARM
 from flexarm.reference import CircleTrajectory
 from flexarm_fmu import interface
-from harness.build import build_fmus
-from harness.build.shim import SHIM_SOURCES  # the FMI 2.0 and 3.0 headers
-from harness.build.trajectories import stage1_trajectory
+from harness.fmu_build import build_fmus
+from harness.fmu_build.shim import SHIM_SOURCES  # the FMI 2.0 and 3.0 headers
+from harness.fmu_build.trajectories import stage1_trajectory
 from harness.master import fmi_log  # the one process-wide logger: fmpy keeps only the last
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -121,7 +121,7 @@ def closed_loop(plant_fmu, ctrl_fmu, n_steps, h=1e-3, t0=-0.5, jacobi=False, pla
 
 
 def build(out_dir, payload: float = 0.0, duration: float | None = None, **kw):
-    """``harness.build.build_fmus`` of the paper scenario (plant payload and circle duration as given), timed."""
+    """``harness.fmu_build.build_fmus`` of the paper scenario (plant payload and circle duration as given), timed."""
     t = time.perf_counter()
     circle = CircleTrajectory() if duration is None else CircleTrajectory(duration=duration)
     res = build_fmus(out_dir, NOMINAL, circle, plant_arm=NOMINAL.replace(payload_mass=payload), cache_dir=CACHE, **kw)

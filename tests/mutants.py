@@ -109,10 +109,10 @@ MUTANTS = [
     ("trajectory-infinite-accepted", "flexarm/trajectory.py",
      "bad = np.argwhere(~np.isfinite(value))",
      "bad = np.argwhere(np.isnan(value))"),
-    ("fmu-motor_inertia-to-hub", "flexarm_fmu/plant.py",
+    ("fmu-motor_inertia-to-hub", "flexarm_fmu/plant_slave.py",
      '"motor_inertia": "motor_inertia"}',
      '"motor_inertia": "hub_inertia"}'),
-    ("fmu-density-ignored", "flexarm_fmu/plant.py",
+    ("fmu-density-ignored", "flexarm_fmu/plant_slave.py",
      "data.update({field: self.parameters[name] for name, field in ARM_FIELDS.items()})",
      "data.update({field: self.parameters[name] for name, field in ARM_FIELDS.items() if name != \"density\"})"),
 ]

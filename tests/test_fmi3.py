@@ -1,4 +1,4 @@
-"""The FMI 3.0 versions of both FMUs (pythonfmu3, harness.build.fmi3): validation, interface, the loop against
+"""The FMI 3.0 versions of both FMUs (pythonfmu3, harness.fmu_build.fmi3_fmus): validation, interface, the loop against
 the FMI 2.0 loop, FMU state, bad input."""
 import zipfile
 from xml.etree import ElementTree as ET

@@ -145,17 +145,17 @@ def test_build_command_writes_the_fmus_and_the_ssp(built_fmus, tmp_path, capsys)
 
 
 def test_the_slaves_are_plain_modules(built_fmus, tmp_path):
-    """flexarm_fmu.plant imports as it is (no build step): given a resources directory with a build.json,
+    """flexarm_fmu.plant_slave imports as it is (no build step): given a resources directory with a build.json,
     its slave runs in this process on this process's flexarm, and the FMU's copy ships the same text."""
     import flexarm
-    import flexarm_fmu.plant
+    import flexarm_fmu.plant_slave
     from flexarm_fmu import interface
 
     with zipfile.ZipFile(built_fmus["plant"]["path"]) as z:
         (tmp_path / "build.json").write_bytes(z.read("resources/build.json"))
-        package = [n for n in z.namelist() if n.startswith("resources/flexarm_fmu_plant_") and n.endswith("/plant.py")]
-        assert z.read(package[0]) == Path(flexarm_fmu.plant.__file__).read_bytes()
-    slave = flexarm_fmu.plant.FlexArmPlant(instance_name="plain", resources=str(tmp_path))
+        package = [n for n in z.namelist() if n.startswith("resources/flexarm_fmu_plant_") and n.endswith("/plant_slave.py")]
+        assert z.read(package[0]) == Path(flexarm_fmu.plant_slave.__file__).read_bytes()
+    slave = flexarm_fmu.plant_slave.FlexArmPlant(instance_name="plain", resources=str(tmp_path))
     vrs = {v.name: vr for vr, v in slave.vars.items()}
     assert list(vrs) == [v.name for v in interface.variables("plant", 3)]
     slave.setup_experiment(-0.5, None, None)
@@ -216,8 +216,8 @@ def test_stage1_cache_is_keyed_on_the_code_that_computes_it(tmp_path, monkeypatc
 
     from flexarm.inversion import InversionSettings
     from flexarm.reference import CircleTrajectory
-    from harness.build import trajectories
-    from harness.build.sources import LIBRARY, package_dirs
+    from harness.fmu_build import trajectories
+    from harness.fmu_build.sources import LIBRARY, package_dirs
 
     args = (H.NOMINAL, CircleTrajectory(), InversionSettings())
     installed = trajectories.stage1_cache_key(*args)

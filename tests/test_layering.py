@@ -61,13 +61,13 @@ def test_the_tests_do_not_edit_sys_path():
     assert offenders == []
 
 
-@pytest.mark.parametrize("slave_module", ["controller", "plant"])
+@pytest.mark.parametrize("slave_module", ["controller_slave", "plant_slave"])
 def test_the_fmus_do_not_carry_stage_1(slave_module):
     """An FMU imports every module it vendors at start-up. Stage 1 (flexarm.inversion, flexarm.ik) imports
     scipy.signal / scipy.optimize and through them scipy's uarray extension, whose objects crash an embedded
     interpreter's Py_FinalizeEx (heap corruption at exit of the C host, tests/test_fmu_host.py, in about half
     the runs of a controller FMU that carried them); the FMUs need only the solved trajectories."""
-    from harness.build.sources import package_dirs, vendored_modules
+    from harness.fmu_build.sources import package_dirs, vendored_modules
 
     vendored = vendored_modules(slave_module, package_dirs())["flexarm"]
     assert not {"inversion", "ik"} & set(vendored), vendored

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import fmuhelp as H
-from harness.build import STEP_SIZE
+from harness.fmu_build import STEP_SIZE
 from harness.closed_loop import fmu_loop
 
 TOLERANCE = 1e-9  # m, issue 14; measured 0.0 in every host (the same FMUs stepped in the same order)

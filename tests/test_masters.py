@@ -14,7 +14,7 @@ import pytest
 
 import fmuhelp as H
 from harness import masters
-from harness.build import STEP_SIZE
+from harness.fmu_build import STEP_SIZE
 from harness.closed_loop import fmu_loop
 from harness.ssp import write_ssp
 

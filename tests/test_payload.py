@@ -11,7 +11,7 @@ from flexarm.payload import PayloadController, PayloadFamily, interpolation_erro
 from flexarm.simulate import simulate_closed_loop
 from flexarm.trajectory import TrajectoryFileError, load_family, load_trajectory, save_family
 from flexarm.reference import CircleTrajectory
-from harness.build.trajectories import DEFAULT_PAYLOADS, stage1_trajectory
+from harness.fmu_build.trajectories import DEFAULT_PAYLOADS, stage1_trajectory
 from harness.closed_loop import fmu_loop, loop_report
 
 

@@ -1,6 +1,6 @@
 """Setting a physical parameter on the plant FMU's slave changes its physics, to what the library's plant gives
 for the changed ArmParameters (independent of the slave's plumbing): a parameter that is ignored or routed to
-the wrong field fails here. The slave runs as a plain module (``flexarm_fmu.plant``) with a build.json written
+the wrong field fails here. The slave runs as a plain module (``flexarm_fmu.plant_slave``) with a build.json written
 here, so no FMU build is needed; tests/test_fmu_build.py checks the same through a built FMU."""
 
 import json
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import flexarm
-import flexarm_fmu.plant
+import flexarm_fmu.plant_slave
 from flexarm.model import build_model
 from flexarm.params import PAPER_ARM
 from flexarm.plant import ArmPlant
@@ -22,7 +22,7 @@ TAU = np.array([400.0, -150.0, 30.0])  # N.m: bends every link within 0.12 s
 def _resources(path, arm) -> str:
     config = {"start_time": T0, "stop_time": 12.5, "step_size": STEP, "q0": list(Q0), "duration_s": 12.0,
               "flexarm_version": flexarm.__version__, "arm": arm.to_dict(), "role": "plant",
-              "slave_class": "FlexArmPlant", "slave_module": "plant"}
+              "slave_class": "FlexArmPlant", "slave_module": "plant_slave"}
     (path / "build.json").write_text(json.dumps(config))
     return str(path)
 
@@ -34,7 +34,7 @@ def resources(tmp_path_factory):
 
 def run_slave(resources, values: dict) -> np.ndarray:
     """(q, tip, w_tip) after N_STEPS of TAU from rest, with the start values ``values`` set on the slave."""
-    slave = flexarm_fmu.plant.FlexArmPlant(instance_name="parameters", resources=resources)
+    slave = flexarm_fmu.plant_slave.FlexArmPlant(instance_name="parameters", resources=resources)
     vrs = {v.name: vr for vr, v in slave.vars.items()}
     slave.setup_experiment(T0, None, None)
     for name, value in values.items():

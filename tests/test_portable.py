@@ -18,7 +18,7 @@ import pytest
 from filelock import FileLock
 
 import fmuhelp as H
-from harness.build.portable import PRUNED_PACKAGES, PYTHON_HOME
+from harness.fmu_build.portable import PRUNED_PACKAGES, PYTHON_HOME
 
 N_STEPS = 1000  # 1 s of closed loop at 1 ms from -0.5 s
 OTHER_PYTHON = Path.home() / ".pyenv" / "versions" / "3.12.1" / "bin" / "python3.12"

@@ -76,7 +76,7 @@ static fmi3Status refuse(W *w, const char *fmt, ...) {
 
 /* ---------------------------------------------------------------- values (item 4: array checks) */
 /* pythonfmu3 0.3.4 drops fmi3EnterInitializationMode's startTime: the shim hands it to the slave before, as the
- * value of this value reference, which no variable has and which the host may not use (item 7; flexarm_fmu.fmi3) */
+ * value of this value reference, which no variable has and which the host may not use (item 7; flexarm_fmu.fmi3_slave) */
 #define START_TIME_VR 2147483647u
 static int uses_start_time_vr(const fmi3ValueReference vr[], size_t nvr) {
     for (size_t i = 0; i < nvr; i++) if (vr[i] == START_TIME_VR) return 1;

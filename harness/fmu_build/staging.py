@@ -1,6 +1,6 @@
 """The resources of one FMU, laid out in a directory before pythonfmu packs them.
 
-    <entry>.py          flexarm_fmu/entry.py, verbatim (the module pythonfmu imports)
+    <entry>.py          flexarm_fmu/fmi2_entry.py, verbatim (the module pythonfmu imports)
     <library>/          the vendored flexarm modules (``sources.vendored_modules``), verbatim
     <fmu package>/      the vendored flexarm_fmu modules, verbatim
     build.json          the build configuration (``flexarm_fmu.runtime.read_build_config``)
@@ -29,10 +29,10 @@ TAGS = {"plant": "plant", "controller": "ctrl"}
 def stage(role: str, staging: Path, dirs: dict[str, Path], config: dict) -> dict:
     """Write the resources of the ``role`` FMU into ``staging``; returns {"entry": module name, "library",
     "fmu": package names, "config": the build configuration as written, "files": what was staged}."""
-    slave_module, slave_class = role, COMPONENTS[role].model_identifier  # flexarm_fmu/<role>.py
+    slave_module, slave_class = f"{role}_slave", COMPONENTS[role].model_identifier  # flexarm_fmu/<role>_slave.py
     modules = vendored_modules(slave_module, dirs)
     sources = {package: [dirs[package] / f"{m}.py" for m in modules[package]] for package in dirs}
-    entry_source = dirs[FMU_PACKAGE] / "entry.py"
+    entry_source = dirs[FMU_PACKAGE] / "fmi2_entry.py"
     lib_hash = files_hash(sources[LIBRARY], dirs[LIBRARY])
     all_hash = hashlib.sha256((lib_hash + files_hash(sources[FMU_PACKAGE] + [entry_source], dirs[FMU_PACKAGE]))
                               .encode()).hexdigest()

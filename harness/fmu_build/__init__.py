@@ -37,7 +37,7 @@ from flexarm.reference import CircleTrajectory
 from flexarm.trajectory import load_trajectory
 from flexarm_fmu.interface import COMPONENTS, ROLES
 
-from . import fmi3, numba_cache
+from . import fmi3_fmus, numba_cache
 from .archive import content_guid, read_zip, write_zip
 from .documentation import documentation
 from .model_description import PLACEHOLDER_GUID, complete
@@ -70,11 +70,11 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     plant's default geometry, ``PLANT_GEOMETRY``); it starts at rest at the trajectory's first joint angles. ``cache_dir`` (default ``out_dir/cache``) keeps
     the trajectory and the compiled kernels between builds; ``library_dir``: the flexarm sources to vendor
     (default: the installed package); ``settings``: the stage-1 ``InversionSettings`` (default ones);
-    ``fmi``: 2, or 3 for the FMI 3.0 versions (``harness.build.fmi3``; they reuse the kernels an FMI 2.0 build
+    ``fmi``: 2, or 3 for the FMI 3.0 versions (``harness.fmu_build.fmi3_fmus``; they reuse the kernels an FMI 2.0 build
     of the same sources compiled into ``cache_dir``);
     ``payloads`` (kg): the payload family the controller schedules its feedforward on (``flexarm.payload``),
     stage 1 solved for each (none beyond the trajectory's own with a given trajectory file); ``portable``: each
-    FMU carries the Python it runs on and runs it out of the host's process (``harness.build.portable``).
+    FMU carries the Python it runs on and runs it out of the host's process (``harness.fmu_build.portable``).
 
     Returns {"plant": {...}, "controller": {...}, "trajectory": path, "seconds": s}, each FMU's entry with
     path, guid, package (the vendored library's name), seconds and warm_seconds (numba)."""
@@ -131,10 +131,10 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
                       f"{n_links} links, n_elements = {config['arm']['n_elements']}.")
         if fmi == 3:
             imported = _imported_by(staged, cache_dir) if portable else None
-            files += fmi3.prepare(staging, staged, dirs, cache_dir)
+            files += fmi3_fmus.prepare(staging, staged, dirs, cache_dir)
             files = [f for f in files if f.exists()]  # the FMI 2.0 package directory was renamed
             with _importing_from(staging, staged):
-                built = fmi3.package(role, staging, staged, files, Path(tmp), out_dir, n_links, built_from, shim,
+                built = fmi3_fmus.package(role, staging, staged, files, Path(tmp), out_dir, n_links, built_from, shim,
                                      imported, cache_dir)
             return {**built, "seconds": time.perf_counter() - start, "warm_seconds": 0.0}
         modules_file = _imported_file(staged, cache_dir)

@@ -2,8 +2,8 @@
 
 Per FMU, after ``staging`` laid out the same vendored packages as for FMI 2.0:
 
-1. the entry module's text is ``flexarm_fmu/entry3.py`` (pythonfmu3 finds the slave class by reading it),
-   ``flexarm_fmu/fmi3.py`` (the adapter around the unchanged FMI 2.0 slave) joins the vendored package and
+1. the entry module's text is ``flexarm_fmu/fmi3_entry.py`` (pythonfmu3 finds the slave class by reading it),
+   ``flexarm_fmu/fmi3_slave.py`` (the adapter around the unchanged FMI 2.0 slave) joins the vendored package and
    pythonfmu's Python files are vendored too (the FMI 2.0 slave classes derive from ``pythonfmu.Fmi2Slave``);
 2. the numba kernels are those the FMI 2.0 build of the same sources compiled (same vendored library name);
 3. pythonfmu3's build, then the model description completed like the FMI 2.0 one (units and their
@@ -55,8 +55,8 @@ def prepare(staging: Path, staged: dict, dirs: dict, cache_dir: Path) -> list[Pa
     fmu_package.rename(staging / staged["fmu"])
     staged["script"].unlink()
     staged["entry"] += "_fmi3"
-    staged["script"] = Path(shutil.copyfile(dirs[FMU_PACKAGE] / "entry3.py", staging / f"{staged['entry']}.py"))
-    adapter = Path(shutil.copyfile(dirs[FMU_PACKAGE] / "fmi3.py", staging / staged["fmu"] / "fmi3.py"))
+    staged["script"] = Path(shutil.copyfile(dirs[FMU_PACKAGE] / "fmi3_entry.py", staging / f"{staged['entry']}.py"))
+    adapter = Path(shutil.copyfile(dirs[FMU_PACKAGE] / "fmi3_slave.py", staging / staged["fmu"] / "fmi3_slave.py"))
     config_file = staging / BUILD_CONFIG
     config = json.loads(config_file.read_text())
     config["packages"]["fmu"] = staged["fmu"]
@@ -77,8 +77,8 @@ def prepare(staging: Path, staged: dict, dirs: dict, cache_dir: Path) -> list[Pa
 def package(role: str, staging: Path, staged: dict, files: list, tmp: Path, out_dir: Path, n_links: int,
             built_from: str, shim: bool = True, portable: list[str] | None = None, cache_dir: Path | None = None) -> dict:
     """pythonfmu3's build of the prepared resources and the finished FMU in ``out_dir`` (step 3); ``shim``: install
-    the FMI 3.0 libpython shim as the binary (``harness.build.shim``; left out without gcc); ``portable``: the
-    files the slave imports (a portable FMU, ``harness.build.portable``, its bundle cached in ``cache_dir``)."""
+    the FMI 3.0 libpython shim as the binary (``harness.fmu_build.shim``; left out without gcc); ``portable``: the
+    files the slave imports (a portable FMU, ``harness.fmu_build.portable``, its bundle cached in ``cache_dir``)."""
     fmu = FmuBuilder.build_FMU(staged["script"], dest=tmp / "out3", project_files=files,
                                canGetAndSetFMUState=True, canSerializeFMUState=True)
     entries = read_zip(fmu)
@@ -108,7 +108,7 @@ def complete(md: bytes, role: str, n_links: int) -> bytes:
     root = ET.fromstring(md)
     root.attrib.pop("generationDateAndTime", None)
     root.set("instantiationToken", PLACEHOLDER_TOKEN)
-    root.set("generationTool", "pythonfmu3 0.3.4 + flexarm-fmu (harness.build.fmi3)")
+    root.set("generationTool", "pythonfmu3 0.3.4 + flexarm-fmu (harness.fmu_build.fmi3_fmus)")
     table = {v.name: v for v in interface.variables(role, n_links)}
     written = {sv.get("name"): sv for sv in root.find("ModelVariables")}
     if set(written) != set(table) | {"time"}:

@@ -50,7 +50,7 @@ PAPER_REFERENCE = ("Stable-inversion robust control of planar flexible-link mani
 
 def documentation(md: bytes, role: str, n_links: int, built_from: str, shimmed: bool, portable: bool = False) -> bytes:
     """The page of an FMU with model description ``md``; ``shimmed``: its binary is the libpython shim;
-    ``portable``: it carries its Python (``harness.build.portable``)."""
+    ``portable``: it carries its Python (``harness.fmu_build.portable``)."""
     python = "%d.%d" % sys.version_info[:2]
     root = ET.fromstring(md)
     name = root.find("CoSimulation").get("modelIdentifier")

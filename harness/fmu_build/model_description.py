@@ -49,7 +49,7 @@ def complete(md: bytes, role: str, n_links: int) -> bytes:
     root = ET.fromstring(md)
     root.attrib.pop("generationDateAndTime", None)
     root.set("guid", PLACEHOLDER_GUID)
-    root.set("generationTool", "pythonfmu 0.7.0 + flexarm-fmu (harness.build)")
+    root.set("generationTool", "pythonfmu 0.7.0 + flexarm-fmu (harness.fmu_build)")
     table = interface.variables(role, n_links)
     written = list(root.find("ModelVariables"))
     if [sv.get("name") for sv in written] != [v.name for v in table]:
