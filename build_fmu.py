@@ -1,6 +1,6 @@
 """Build the FMUs from a checkout: ``python build_fmu.py [options of flexarm build]``.
 
-The same as ``flexarm build`` (``harness.cli``); the build itself is ``harness.fmu_build.build_fmus``.
+The same as ``flexarm build`` (``harness.cli``); the build itself is ``harness.fmu_build.build_all``.
 """
 
 import sys

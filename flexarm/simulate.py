@@ -30,6 +30,7 @@ is stable at 1 ms.
 
 from __future__ import annotations
 
+import math
 import time as _time
 from dataclasses import asdict, dataclass, field
 
@@ -42,7 +43,7 @@ from .integrator import IntegratorSettings
 from .interpolation import TrajectoryInterpolator
 from .loop import PlantStepError, check_coupling, step_closed_loop
 from .metrics import LoopTrace
-from .model import build_model, tip_deflections, tip_position
+from .model import build_model, dynamics_terms, tip_deflections, tip_position
 from .params import PAPER_ARM, ArmParameters
 from .plant import ArmPlant
 from .prediction import DelayCompensatedController
@@ -60,11 +61,23 @@ class ClosedLoopError(RuntimeError):
     wall-clock limit."""
 
 
-# Wall-clock limit of a run: WALL_LIMIT_S + WALL_LIMIT_PER_STEP_S per communication step, 50x the ~0.1 ms a
-# step of the paper arm takes (n_e = 2), so a physics bug that makes the integrator crawl (e.g. an
-# inconsistent mass matrix: step halving at every step) fails the run in seconds instead of hanging it.
+# Wall-clock limit of a run, so that a physics bug that makes the integrator crawl (e.g. an inconsistent mass
+# matrix: step halving at every step) fails the run instead of hanging it. Measured at run time, after the first
+# step (which may compile the kernels): WALL_LIMIT_S plus, per communication step, EVALUATIONS_PER_STEP times
+# what one evaluation of M, V, g of the plant model takes on this machine now (a healthy step takes 2-4, see
+# flexarm.integrator). A loaded or slow machine gets a proportionally longer limit.
 WALL_LIMIT_S = 10.0
-WALL_LIMIT_PER_STEP_S = 5e-3
+EVALUATIONS_PER_STEP = 500
+
+
+def _evaluation_seconds(model, q, qd, repeats: int = 21) -> float:
+    """Median wall time of one evaluation of M, V, g (``dynamics_terms``) at the state (q, qd)."""
+    times = []
+    for _ in range(repeats):
+        start = _time.perf_counter()
+        dynamics_terms(model, q, qd)
+        times.append(_time.perf_counter() - start)
+    return float(np.median(times))
 
 
 def _motion_end(trajectory: Trajectory) -> float:
@@ -149,8 +162,8 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
     ``compensate_delay``: the controller predicts the current joint state from that one-step-old measurement
     (``flexarm.prediction.DelayCompensatedController``, what the controller FMU does under such a master);
     only meaningful with ``coupling="jacobi"``.
-    ``max_wall_s``: ClosedLoopError once the run has taken longer (default WALL_LIMIT_S + WALL_LIMIT_PER_STEP_S
-    per step).
+    ``max_wall_s``: ClosedLoopError once the run has taken longer (default: measured after the first step,
+    see WALL_LIMIT_S).
     ``controller``: a prebuilt controller for the trajectory (``flexarm.payload.PayloadController``) instead of
     ``ArmController(nominal, trajectory, settings)``; its payload estimate is recorded.
     """
@@ -177,8 +190,6 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
         raise ValueError(f"window [{t0}, {t_stop}] s is shorter than one step ({step} s)")
     if isinstance(record_every, bool) or int(record_every) != record_every or record_every < 1:
         raise ValueError(f"record_every = {record_every!r} must be an integer >= 1")
-    if max_wall_s is None:
-        max_wall_s = WALL_LIMIT_S + WALL_LIMIT_PER_STEP_S * n_steps
     lead = settings.lead(step)
     if controller is None:
         controller = ArmController(nominal, ref, settings, lead=lead)
@@ -210,12 +221,16 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
             raise ClosedLoopError(f"closed loop diverged at t = {t:.6g} s (step {k}, h = {step:g} s): "
                                   f"joint error {error:.3g} rad > {max_joint_error:g} rad, "
                                   f"max |tau| = {np.max(np.abs(command.tau)):.3g} N.m")
-        if _time.perf_counter() > deadline:
-            raise ClosedLoopError(f"closed loop ran past its wall-clock limit of {max_wall_s:.3g} s at t = {t:.6g} s "
+        if k == 1 and max_wall_s is None:  # the first step has compiled what it needed
+            limit["s"] = WALL_LIMIT_S + EVALUATIONS_PER_STEP * n_steps * _evaluation_seconds(
+                plant_model, plant.state.q, plant.state.qd)
+            limit["deadline"] = _time.perf_counter() + limit["s"]
+        if _time.perf_counter() > limit["deadline"]:
+            raise ClosedLoopError(f"closed loop ran past its wall-clock limit of {limit['s']:.3g} s at t = {t:.6g} s "
                                   f"(step {k} of {n_steps}): the plant integration is crawling")
 
     wall = _time.perf_counter()
-    deadline = wall + max_wall_s
+    limit = {"s": max_wall_s, "deadline": math.inf if max_wall_s is None else wall + max_wall_s}
     try:
         step_closed_loop(plant, controller, t0, step, n_steps, coupling, observe)
     except PlantStepError as exc:

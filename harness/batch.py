@@ -24,11 +24,12 @@ from __future__ import annotations
 import csv
 import math
 import os
-import sys
 import time
 import traceback
 
 import numpy as np
+
+from .progress import progress_bar
 
 RUN_KEYS = ("stop_time", "step", "coupling", "variant")
 # the controller parameters of each variant the FMUs run (flexarm.simulate.VARIANTS)
@@ -145,7 +146,7 @@ def run_batch(plant_fmu, controller_fmu, cases: list[dict], workers=None, schedu
     Default: a ``LocalCluster(n_workers=workers or cores, threads_per_worker=1, processes=True)`` made and
     closed here; ``scheduler`` = an address (or a ``dask.distributed.Client``) uses an existing one (its
     workers must be single-threaded processes and see the FMU paths). A tqdm bar is shown only when
-    ``progress`` and stdout is a terminal."""
+    ``progress`` and standard error is a terminal."""
     from dask.distributed import Client, as_completed
 
     if engine not in ENGINES:
@@ -159,21 +160,16 @@ def run_batch(plant_fmu, controller_fmu, cases: list[dict], workers=None, schedu
                                  key=f"case-{i}-{time.time_ns()}") for i, case in enumerate(cases)]
         index = {f.key: i for i, f in enumerate(futures)}
         rows: list[dict | None] = [None] * len(cases)
-        bar = None
-        if progress and sys.stdout.isatty():
-            from tqdm import tqdm
-            bar = tqdm(total=len(cases), desc="co-simulations", unit="run")
+        bar = progress_bar(progress, total=len(cases), desc="co-simulations", unit="run")
         for future in as_completed(futures):
             i = index[future.key]
             try:
                 rows[i] = future.result()
             except Exception as exc:  # noqa: BLE001 — the worker died (segfault, KilledWorker, ...)
                 rows[i] = dict(cases[i], status="error", error=f"{type(exc).__name__}: {exc}")
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix_str(f"{sum(r is not None and r.get('status') != 'ok' for r in rows)} failed")
-        if bar is not None:
-            bar.close()
+            bar.update(1)
+            bar.set_postfix_str(f"{sum(r is not None and r.get('status') != 'ok' for r in rows)} failed")
+        bar.close()
         return rows
     finally:
         if own:
@@ -254,11 +250,16 @@ def _flat(rows):
     return flat, columns
 
 
+TABLE_SUFFIXES = (".csv", ".parquet")
+
+
 def write_table(rows: list[dict], path) -> str:
-    """CSV (list metrics as <name>_1.._n columns); Parquet if ``path`` ends .parquet and pyarrow is present
-    (else a ValueError saying so)."""
+    """CSV with LF line ends (list metrics as <name>_1.._n columns), or Parquet if ``path`` ends .parquet and
+    pyarrow is present (else a ValueError saying so); any other extension is refused."""
     flat, columns = _flat(rows)
     path = str(path)
+    if not path.lower().endswith(TABLE_SUFFIXES):
+        raise ValueError(f"{path}: a results table is {' or '.join(TABLE_SUFFIXES)}")
     if path.endswith(".parquet"):
         try:
             import pyarrow as pa
@@ -268,7 +269,7 @@ def write_table(rows: list[dict], path) -> str:
         pq.write_table(pa.Table.from_pylist([{c: r.get(c) for c in columns} for r in flat]), path)
         return path
     with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=columns)
+        writer = csv.DictWriter(f, fieldnames=columns, lineterminator="\n")
         writer.writeheader()
         for r in flat:
             writer.writerow({c: r.get(c, "") for c in columns})

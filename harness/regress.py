@@ -32,7 +32,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 from pathlib import Path
 
 import numpy as np
@@ -45,8 +44,10 @@ REFERENCE_DIR = Path(__file__).resolve().parent / "reference"
 TUBES_FILE = "tubes.json"
 STOP_TIME = None  # the FMUs' DefaultExperiment stop time: the whole window
 STEP = 1e-3
-# The references are the paper's plant: the linear geometry, set explicitly (the plant FMU's default is quadratic).
+# The references are the paper's scenario: the plant's linear geometry, set explicitly (the plant FMU's default is
+# quadratic), and a controller whose stage 1 inverted the linear model of the paper arm.
 PLANT_GEOMETRY = "linear"
+INVERSION_GEOMETRY = "linear"
 SCENARIOS = [{"name": f"payload{m:g}_{c}", "payload_kg": float(m), "coupling": c}
              for m in (0.0, 5.0) for c in ("gauss-seidel", "jacobi")]
 # the adaptive variant (flexarm.payload: the payload estimated online, unknown to the controller)
@@ -55,25 +56,20 @@ SCENARIOS += [{"name": f"adaptive_payload{m:g}_gauss-seidel", "payload_kg": floa
 # tube = max(TUBE_MARGIN * largest deviation measured between environments, TUBE_FLOOR * max |y_ref|)
 TUBE_MARGIN = 10.0
 TUBE_FLOOR = 1e-12  # relative: a few thousand ulps, where the reruns agree bit for bit
-COMPONENTS = ("plant", "controller")
 
 
-def parse_setting(text: str) -> tuple[str, str, str]:
-    """'COMPONENT.NAME=VALUE' (the form ``--set`` takes) as (component, name, value text)."""
-    match = re.fullmatch(r"\s*(\w+)\.([\w\[\]]+)\s*=\s*(\S+)\s*", text)
-    if not match or match.group(1) not in COMPONENTS:
-        raise ValueError(f"--set {text!r}: expected COMPONENT.NAME=VALUE with COMPONENT one of "
-                         f"{', '.join(COMPONENTS)}, e.g. plant.damping_ratio=0.011")
-    return match.group(1), match.group(2), match.group(3)
+def check_reference_build(plant_fmu, controller_fmu) -> None:
+    """Refuse FMUs the references were not made for: a controller whose stage 1 inverted another model or
+    another arm than the paper's (3 links), which would fail every scenario for no fault of the FMUs."""
+    from .fmu_build.info import build_config
 
-
-def settings_from(texts) -> dict:
-    """{'plant': {name: value text}, 'controller': {...}} from ``--set`` texts."""
-    settings = {c: {} for c in COMPONENTS}
-    for text in texts or ():
-        component, name, value = parse_setting(text)
-        settings[component][name] = value
-    return settings
+    nominal = build_config(controller_fmu)["nominal_arm"]
+    n_links = len(build_config(plant_fmu)["arm"]["lengths"])
+    if nominal["geometry"] != INVERSION_GEOMETRY or n_links != 3 or len(nominal["lengths"]) != 3:
+        raise ValueError(f"the references are the paper's scenario (3 links, stage 1 on the {INVERSION_GEOMETRY} "
+                         f"model); {controller_fmu} inverted the {nominal['geometry']} model of a "
+                         f"{len(nominal['lengths'])}-link arm: build the paper's FMUs with flexarm build "
+                         "--plant-geometry linear --out DIR and run flexarm regress --fmus DIR")
 
 
 def load_tubes(reference_dir) -> dict:

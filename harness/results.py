@@ -58,11 +58,11 @@ def robust_bound_figures(params, trajectory) -> dict:
 # ------------------------------------------------------------------------------------------ rendering
 def stage2_table(rows) -> str:
     """Markdown table of closed-loop metrics (one row per variant and payload)."""
-    lines = ["| variant | payload (kg) | tip error max (mm) | tip error rms (mm) | joint error max (rad) | "
+    lines = ["| variant | payload (kg) | tip error max | tip error rms | joint error max (rad) | "
              "joint error rms (rad) |", "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['variant']} | {r['payload_kg']:g} | {r['tip_error_max_m'] * 1e3:.3g} | "
-                     f"{r['tip_error_rms_m'] * 1e3:.3g} | "
+        lines.append(f"| {r['variant']} | {r['payload_kg']:g} | {length_text(r['tip_error_max_m'])} | "
+                     f"{length_text(r['tip_error_rms_m'])} | "
                      f"{' / '.join(f'{e:.2g}' for e in r['joint_error_max_rad'])} | "
                      f"{' / '.join(f'{e:.2g}' for e in r['joint_error_rms_rad'])} |")
     return "\n".join(lines)
@@ -72,15 +72,19 @@ def _factor(value: float) -> str:
     return f"{value:.2g}x" if value < 100 else f"{value:.1e}x".replace("e+0", "e").replace("e+", "e")
 
 
-def _length(metres: float) -> str:
-    return f"{metres * 1e6:.3g} um" if metres < 1e-3 else f"{metres * 1e3:.4g} mm"
+def length_text(metres: float) -> str:
+    """A length as it reads naturally: um below 1 mm, mm below 1 m, else m."""
+    if metres < 1e-3:
+        return f"{metres * 1e6:.3g} um"
+    return f"{metres * 1e3:.4g} mm" if metres < 1.0 else f"{metres:.4g} m"
 
 
 def render(results: dict) -> dict[str, str]:
     """{section name: markdown} for every README section generated from ``results``."""
     s1 = results["stage1"]
     stage1 = "\n".join([
-        "| stage 1, paper arm (n_e = 2), T = 12 s | value |", "|---|---|",
+        f"| stage 1, paper arm (n_e = 2, {results.get('geometry', 'linear')} geometry), T = 12 s | value |",
+        "|---|---|",
         f"| internal dynamics at rest (Eq. 6, {s1['inversion']['output']} output, slope weight "
         f"{s1['inversion']['gamma_slope_weight']:g}): unstable / stable eigenvalues | "
         f"{s1['unstable_poles']} / {s1['stable_poles']} |",
@@ -90,8 +94,11 @@ def render(results: dict) -> dict[str, str]:
     rows = results["stage2"]
     in_process = [r for r in rows if not r.get("fmu")]
     window = results["stage1"]["window_s"]
+    geometry = results.get("geometry", "linear")
     stage2 = stage2_table(rows) + (
-        f"\n\nIn-process rows: the trajectory window [{window[0]:g}, {window[1]:g}] s plus "
+        f"\n\nThe default build's model: the {geometry} geometry in the plant and in stage 1, except the rows "
+        "of the paper's\nmodel (its linear floating-frame kinematics).\n"
+        f"In-process rows: the trajectory window [{window[0]:g}, {window[1]:g}] s plus "
         f"{results['rest_s']:g} s of held final reference;\nFMU rows: the FMUs' DefaultExperiment window (the "
         f"trajectory window), Gauss-Seidel, h = 1 ms.\nPayload unknown to the controller (adaptive: estimated online from 0 kg).")
     ratio = {r["payload_kg"]: None for r in in_process}
@@ -107,7 +114,7 @@ def render(results: dict) -> dict[str, str]:
         cells = []
         for column in results["coupling"]["columns"]:
             r = column["runs"][f"{payload:g}"]
-            cells.append(f"{_length(r['tip_error_max_m'])} / {_length(r['tip_error_rms_m'])}")
+            cells.append(f"{length_text(r['tip_error_max_m'])} / {length_text(r['tip_error_rms_m'])}")
         coupling.append(f"| {payload:g} kg: tip error max / rms | " + " | ".join(cells) + " |")
     b = results["robust_bounds"]
     bounds = "\n".join([

@@ -44,6 +44,16 @@ def built_fmus(tmp_path_factory, worker_id):
 
 
 @pytest.fixture(scope="session")
+def default_fmus(tmp_path_factory, worker_id):
+    """The plant and controller of the default build (``flexarm build``: the quadratic geometry in the plant and
+    in stage 1), built once per run."""
+    from harness.fmu_build import build_fmus
+
+    return _once_per_run(tmp_path_factory, worker_id, "default_fmus",
+                         lambda directory: build_fmus(directory, cache_dir=fmuhelp.CACHE))
+
+
+@pytest.fixture(scope="session")
 def fmi3_fmus(built_fmus, tmp_path_factory, worker_id):
     """The FMI 3.0 versions of both FMUs, built once per run after the FMI 2.0 build, whose compiled kernels
     they reuse (same cache)."""

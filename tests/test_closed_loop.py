@@ -33,11 +33,17 @@ def runs(paper_trajectory):
     return results
 
 
+PAPER_ROW = "robust, paper's model (linear plant and stage 1)"  # the README's row of the paper's scenario
+
+
 def test_runs_match_the_committed_results(runs):
-    """The README's stage-2 rows are what the code computes now (EXTRA_REST is the demo's default rest)."""
+    """The README's rows of the paper's scenario are what the code computes now (EXTRA_REST is the demo's default
+    rest)."""
     assert RESULTS["rest_s"] == EXTRA_REST
-    committed = {(r["variant"], r["payload_kg"]): r for r in RESULTS["stage2"] if not r.get("fmu")}
-    for key, result in runs.items():
+    committed = {(r["variant"], r["payload_kg"]): r for r in RESULTS["stage2"] if r["variant"] == PAPER_ROW}
+    assert len(committed) == 2
+    for (_, payload), result in [(key, r) for key, r in runs.items() if key[0] == "robust"]:
+        key = (PAPER_ROW, payload)
         m, c = tracking_metrics(result), committed[key]
         for name in ("tip_error_max_m", "tip_error_rms_m"):
             assert m[name] == pytest.approx(c[name], rel=5 * MATCH_REL_MEASURED), (key, name)

@@ -10,8 +10,8 @@ from fmpy.util import read_csv, write_csv
 from flexarm.params import PAPER_ARM
 from harness import cli
 from harness.master import LoopResult
-from harness.regress import (REFERENCE_DIR, SCENARIOS, TUBES_FILE, check_scenario, load_tubes, parse_setting,
-                             run_regression, settings_from)
+from harness.regress import REFERENCE_DIR, SCENARIOS, TUBES_FILE, check_scenario, load_tubes, run_regression
+from harness.settings import parse_setting, settings_from
 
 # The perturbation runs stop at PERTURBATION_STOP s (2.5 s of motion from t0 = -0.5 s): every perturbation
 # below leaves its tube by >= 10x well before then (see test_perturbed_fmus_fail), and the five runs cost

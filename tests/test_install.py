@@ -73,4 +73,4 @@ def test_wheel_installed_outside_the_checkout_builds_and_runs_both_fmus(tmp_path
     total = time.perf_counter() - start
     print(f"\nwheel + fresh environment {installed:.1f} s; with flexarm build and 1.5 s of loop {total:.1f} s")
     assert metrics["completed"]
-    assert metrics["tip_error_max_m"] < 1e-6  # the paper scenario through the FMUs: 0.33 um over the window
+    assert metrics["tip_error_max_m"] < 1e-6  # the default build through its FMUs: model match (0.32 um over the window)

@@ -155,7 +155,8 @@ def test_batch_variants_side_by_side():
 
 
 def test_cli_payload_options(capsys):
-    from harness.cli import _payload_list, main
+    from harness.cli import main
+    from harness.cli.fmus import payload_list as _payload_list
 
     assert _payload_list("0,1,2.5") == (0.0, 1.0, 2.5)
     assert _payload_list("0:5:6") == (0.0, 1.0, 2.0, 3.0, 4.0, 5.0)

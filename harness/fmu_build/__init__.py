@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import shutil
 import site
 import sys
@@ -47,11 +48,14 @@ from .sources import LIBRARY, library_version, package_dirs
 from .staging import stage
 from .trajectories import DEFAULT_PAYLOADS, payload_family, stage1_trajectory
 
-__all__ = ["build_fmus", "STEP_SIZE", "PLANT_GEOMETRY"]
+__all__ = ["build_fmus", "build_all", "STEP_SIZE", "PLANT_GEOMETRY"]
+
+log = logging.getLogger(__name__)
 
 STEP_SIZE = 1e-3  # s: the FMUs' DefaultExperiment step, the communication step the controller is designed for
 # The plant FMU's default link kinematics: with foreshortening, so that a plant meant to test the controller does
-# not share the linear model's error on fast motions (issue 15); the paper's scenarios set "linear" at run time.
+# not share the linear model's error on fast motions. Stage 1 inverts the same geometry by default, so the default
+# build tracks at the model-match level; the paper's linear model is ``geometry="linear"`` for either.
 PLANT_GEOMETRY = "quadratic"
 # binaries/<platform> an FMU ships: those a test runs (fmpy, libcosim, the C host on Linux x86-64). pythonfmu
 # also writes win64, without the libpython shim and run by no test here, so it is left out.
@@ -64,7 +68,8 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
                payloads=DEFAULT_PAYLOADS, portable: bool = False) -> dict:
     """Build FlexArmPlant.fmu and RobustController.fmu into ``out_dir``.
 
-    The controller bakes in the stage-1 trajectory of ``nominal`` (default ``PAPER_ARM`` without payload)
+    The controller bakes in the stage-1 trajectory of ``nominal`` (default ``PAPER_ARM`` without payload, with
+    the plant's default geometry ``PLANT_GEOMETRY``)
     along ``circle`` (default ``CircleTrajectory()``), or the trajectory file ``trajectory`` (its arm is then
     the nominal model). ``plant_arm``: the plant FMU's default parameters (default: the nominal arm with the
     plant's default geometry, ``PLANT_GEOMETRY``); it starts at rest at the trajectory's first joint angles. ``cache_dir`` (default ``out_dir/cache``) keeps
@@ -83,7 +88,7 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     cache_dir = Path(cache_dir) if cache_dir else out_dir / "cache"
     family = None
     if trajectory is None:
-        nominal = nominal or PAPER_ARM.replace(payload_mass=0.0)
+        nominal = nominal or PAPER_ARM.replace(payload_mass=0.0, geometry=PLANT_GEOMETRY)
         trajectory = stage1_trajectory(nominal, circle or CircleTrajectory(), cache_dir, settings)
         if set(map(float, payloads)) - {float(nominal.payload_mass)}:
             family = payload_family(nominal, circle or CircleTrajectory(), cache_dir, payloads, settings)
@@ -111,10 +116,37 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     return result
 
 
+def build_all(out_dir, nominal: ArmParameters | None = None, circle: CircleTrajectory | None = None, *,
+              trajectory=None, plant_arm: ArmParameters | None = None, cache_dir=None, settings=None,
+              payloads=DEFAULT_PAYLOADS, portable: bool = False) -> dict:
+    """What ``flexarm build`` writes into ``out_dir``: both FMUs (``build_fmus``, same arguments), their FMI 3.0
+    versions in ``out_dir/fmi3``, the SSP ``FlexArmLoop.ssp`` and ``FlexArmLoop.fmu``, all of one build.
+
+    Returns {"fmi2": build_fmus' result, "fmi3": the same for FMI 3.0, "ssp": path, "loop": path, "seconds"}."""
+    from ..ssp import write_ssp
+    from .loop_fmu import build_loop_fmu
+
+    start = time.perf_counter()
+    out_dir = Path(out_dir)
+    cache_dir = Path(cache_dir) if cache_dir else out_dir / "cache"
+    common = dict(trajectory=trajectory, plant_arm=plant_arm, cache_dir=cache_dir, portable=portable)
+    if trajectory is None:
+        common.update(nominal=nominal, circle=circle, settings=settings, payloads=payloads)
+    # the FMI 3.0 build after the FMI 2.0 one: it reuses its compiled kernels and trajectories from the cache
+    fmi2 = build_fmus(out_dir, **common)
+    fmi3 = build_fmus(out_dir / "fmi3", **common, fmi=3)
+    log.info("SSP and FlexArmLoop.fmu")
+    ssp = write_ssp(fmi2["plant"]["path"], fmi2["controller"]["path"], out_dir / "FlexArmLoop.ssp")
+    n_links = len(load_trajectory(fmi2["trajectory"]).arm.lengths)
+    loop = build_loop_fmu(out_dir, fmi2["plant"]["path"], fmi2["controller"]["path"], n_links, STEP_SIZE, PLATFORMS)
+    return {"fmi2": fmi2, "fmi3": fmi3, "ssp": Path(ssp), "loop": Path(loop), "seconds": time.perf_counter() - start}
+
+
 def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Path, trajectories: tuple | None,
                shim: bool, fmi: int = 2, portable: bool = False) -> dict:
     start = time.perf_counter()
     n_links = len(config["arm"]["lengths"])
+    log.info("FMU: %s (FMI %d.0%s)", COMPONENTS[role].fmu_name, fmi, ", portable" if portable else "")
     with tempfile.TemporaryDirectory(prefix=f"flexarm_fmu_{role}_") as tmp:
         staging = Path(tmp) / "resources"
         staging.mkdir()

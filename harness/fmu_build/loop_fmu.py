@@ -15,6 +15,7 @@ from a CSV description written here from the interface table:
 
 from __future__ import annotations
 
+import logging
 import shutil
 import tempfile
 from pathlib import Path
@@ -54,8 +55,15 @@ def build_loop_fmu(out_dir, plant_fmu, controller_fmu, n_links: int, step: float
             shutil.copyfile(fmu, work / Path(fmu).name)
         description = work / f"{LOOP_IDENTIFIER}.csv"
         description.write_text(container_description(n_links))
-        Assembly(description.name, default_step_size=step, default_auto_link=False, default_auto_input=False,
-                 default_auto_output=False, default_sequential=True, fmu_directory=work).make_fmu()
+        toolbox = logging.getLogger("fmu_manipulation_toolbox")
+        level = toolbox.level
+        # its warnings list the outputs the loop leaves unexposed on purpose (y, q_ref, ...) and the loop itself
+        toolbox.setLevel(logging.ERROR)
+        try:
+            Assembly(description.name, default_step_size=step, default_auto_link=False, default_auto_input=False,
+                     default_auto_output=False, default_sequential=True, fmu_directory=work).make_fmu()
+        finally:
+            toolbox.setLevel(level)
         entries = read_zip(work / f"{LOOP_IDENTIFIER}.fmu")
     for name in [n for n in entries if _platform(n) not in (None, *platforms)]:
         del entries[name]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 from dataclasses import asdict
 from pathlib import Path
@@ -22,6 +23,8 @@ from flexarm.trajectory import load_trajectory, save_family, save_trajectory
 
 from .archive import read_zip, write_zip
 from .sources import LIBRARY, files_hash, module_closure, package_dirs
+
+log = logging.getLogger(__name__)
 
 
 def _stage1_sources_hash() -> str:
@@ -44,7 +47,12 @@ def stage1_trajectory(nominal: ArmParameters, circle: CircleTrajectory, cache_di
     cached yet."""
     settings = settings or InversionSettings()
     path = Path(cache_dir) / f"trajectory-{stage1_cache_key(nominal, circle, settings)}.npz"
-    if not path.is_file():
+    if path.is_file():
+        log.info("stage 1: %d-link arm (%s), T = %g s, %g kg: from the cache %s", nominal.n_links, nominal.geometry,
+                 circle.duration, nominal.payload_mass, path.parent)
+    else:
+        log.info("stage 1: %d-link arm (%s), T = %g s, %g kg: stable inversion", nominal.n_links,
+                 nominal.geometry, circle.duration, nominal.payload_mass)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f"{path.stem}.{os.getpid()}.npz")
         save_trajectory(build_trajectory(nominal, circle, settings=settings), tmp)

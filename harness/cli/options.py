@@ -1,0 +1,179 @@
+"""What several commands share: the arm and circle options, the FMU folder, argument checks.
+
+One name per concept in every command: ``--arm NAME=VALUE`` is a field of the arm (``flexarm.params
+.ArmParameters``), ``--set COMPONENT.NAME=VALUE`` an FMU start value, ``--fmus DIR`` the folder of built FMUs a
+command runs. Nothing here imports numpy or the library at module level: ``flexarm --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+from flexarm_fmu import interface
+
+DEFAULT_FMUS = "dist"
+# shown in the help without importing the library; tests/test_cli.py checks they are the library's
+DEFAULT_DURATION_S = 12.0
+DEFAULT_CENTRE_M = (8.0, 3.0)
+DEFAULT_DIAMETER_M = 2.0
+
+log = logging.getLogger("harness.cli")
+
+
+# ------------------------------------------------------------------------------------------- argument types
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    value = float(text)
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text} is not a finite number > 0")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    value = float(text)
+    if not value >= 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text} is not a finite number >= 0")
+    return value
+
+
+def positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text} is not an integer >= 1")
+    return value
+
+
+def writable_dir(path) -> Path:
+    """``path`` as a directory this process can write into, created if needed; checked before any work."""
+    directory = Path(path)
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        probe = directory / ".flexarm-write-check"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"cannot write into {directory}: {exc.strerror or exc}") from None
+    return directory
+
+
+def writable_file(path, suffixes: tuple[str, ...]) -> Path:
+    """``path`` as a file of one of ``suffixes`` whose directory this process can write into."""
+    file = Path(path)
+    if file.suffix.lower() not in suffixes:
+        raise ValueError(f"{file}: unknown extension {file.suffix or '(none)'!r}; one of {', '.join(suffixes)}")
+    writable_dir(file.parent if str(file.parent) else ".")
+    return file
+
+
+# ----------------------------------------------------------------------------------------- arm and circle
+def add_arm_options(parser: argparse.ArgumentParser, elements_default: int | None = 2) -> None:
+    """The options that choose the arm (the paper scenario ``PAPER_ARM`` by default), the stage-1 circle and
+    the inversion model."""
+    parser.add_argument("--elements", type=int, default=elements_default,
+                        help=f"Hermite elements per link n_e (default {elements_default or 'see the command'})")
+    parser.add_argument("--arm", dest="arm_set", action="append", default=[], metavar="NAME=VALUE",
+                        help="an arm parameter (repeatable), e.g. payload_mass=2.5, youngs_modulus=1.9e11, "
+                             "lengths=4.5,4.0,3.5 (the number of lengths sets the number of links; per-link fields "
+                             "not given keep their values, added links repeat the last one's)")
+    parser.add_argument("--duration", type=positive_float, default=None,
+                        help=f"circle duration T in s (default {DEFAULT_DURATION_S:g})")
+    parser.add_argument("--centre", type=float, nargs=2, metavar=("X", "Y"), default=None,
+                        help="circle centre in m (default {:g} {:g})".format(*DEFAULT_CENTRE_M))
+    parser.add_argument("--diameter", type=positive_float, default=None,
+                        help=f"circle diameter in m (default {DEFAULT_DIAMETER_M:g})")
+    parser.add_argument("--direction", choices=["ccw", "cw"], default="ccw", help="sense of the circle (default ccw)")
+    parser.add_argument("--revolutions", type=positive_float, default=None,
+                        help="revolutions along the circle (default 1)")
+    parser.add_argument("--start", type=float, nargs=2, metavar=("X", "Y"), default=None,
+                        help="start point on the circle in m (default: the point at angle 0, right of the centre)")
+    parser.add_argument("--modes", type=int, default=None,
+                        help="fixed-interface modes per link of the Craig-Bampton inversion model, beside the two "
+                             "tip constraint modes (default: chosen automatically, see flexarm.inversion)")
+
+
+def _arm_value(name: str, text: str):
+    """VALUE of --arm NAME=VALUE, typed like the ArmParameters field NAME."""
+    import difflib
+
+    from flexarm.params import ArmParameters
+
+    fields = list(ArmParameters.__dataclass_fields__)
+    if name not in fields:
+        close = difflib.get_close_matches(name, fields, n=2, cutoff=0.6)
+        hint = f"did you mean {' or '.join(close)}?" if close else f"one of {', '.join(fields)}"
+        raise ValueError(f"--arm {name}=...: no such arm parameter; {hint}")
+    if name == "geometry":
+        return text
+    if name == "n_elements":
+        try:
+            return int(text)
+        except ValueError:
+            raise ValueError(f"--arm n_elements={text}: not an integer") from None
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--arm {name}={text}: not a number or a comma-separated list of numbers") from None
+    return values[0] if len(values) == 1 and name not in ("lengths", "gravity") else values
+
+
+def arm_and_circle(args, base=None):
+    """(arm, circle, stage-1 settings) the options describe; ``base``: the arm before the options (default the
+    paper scenario ``PAPER_ARM``)."""
+    from flexarm.inversion import InversionSettings
+    from flexarm.params import PAPER_ARM
+    from flexarm.reference import CircleTrajectory
+
+    arm = base or PAPER_ARM
+    if args.elements is not None:
+        arm = arm.replace(n_elements=args.elements)
+    changes = {}
+    for item in args.arm_set:
+        name, sep, text = item.partition("=")
+        if not sep:
+            raise ValueError(f"--arm {item!r}: expected NAME=VALUE")
+        changes[name.strip()] = _arm_value(name.strip(), text.strip())
+    arm = arm.replace(**changes)
+    centre = tuple(args.centre) if args.centre is not None else DEFAULT_CENTRE_M
+    diameter = args.diameter if args.diameter is not None else DEFAULT_DIAMETER_M
+    start = tuple(args.start) if args.start is not None else (centre[0] + diameter / 2, centre[1])
+    circle = CircleTrajectory(centre=centre, diameter=diameter, start=start,
+                              direction=1 if args.direction == "ccw" else -1,
+                              revolutions=args.revolutions if args.revolutions is not None else 1.0,
+                              duration=args.duration if args.duration is not None else DEFAULT_DURATION_S)
+    return arm, circle, InversionSettings(modes=args.modes)
+
+
+# ------------------------------------------------------------------------------------------------- FMUs
+def add_fmus_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--fmus", metavar="DIR", default=None,
+                        help=f"the folder of built FMUs to run (flexarm build --out DIR; default {DEFAULT_FMUS}/, "
+                             "where the default FMUs are built first if there are none)")
+
+
+def fmus(args, fmi: int = 2) -> tuple[str, str]:
+    """(plant FMU, controller FMU) in ``--fmus DIR`` (FMI 3.0: in DIR/fmi3). FMUs that exist are run as they
+    are; only the default folder without FMUs gets the default build first (and says so)."""
+    directory = Path(args.fmus or DEFAULT_FMUS)
+    folder = directory / "fmi3" if fmi == 3 else directory
+    paths = [folder / interface.COMPONENTS[role].fmu_name for role in interface.ROLES]
+    missing = [p.name for p in paths if not p.is_file()]
+    if missing:
+        if args.fmus is not None:
+            raise ValueError(f"--fmus {directory}: no {' or '.join(missing)} in {folder} (flexarm build --out "
+                             f"{directory} writes them)")
+        from harness.fmu_build import build_all
+
+        log.info("no FMUs in %s/ yet: building the default ones first (as flexarm build does)", directory)
+        build_all(directory)
+    return str(paths[0]), str(paths[1])
+
+
+def what_ran(plant: str, controller: str) -> str:
+    """The build of a pair of FMUs in words: links, elements, the plant's and the inversion's geometry."""
+    from harness.fmu_build.info import build_config
+
+    plant_arm, nominal = build_config(plant)["arm"], build_config(controller)["nominal_arm"]
+    return (f"{len(plant_arm['lengths'])}-link arm, n_e = {plant_arm['n_elements']}, plant geometry "
+            f"{plant_arm['geometry']}, stage 1 inverted on the {nominal['geometry']} model")
