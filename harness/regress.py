@@ -30,6 +30,7 @@ does the same with the default FMUs; ``--set`` perturbs an FMU on purpose (a tes
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 from pathlib import Path
@@ -39,6 +40,8 @@ from fmpy.util import read_csv, validate_signal, write_csv
 
 from .closed_loop import fmu_loop
 from .master import LoopResult
+
+log = logging.getLogger(__name__)
 
 REFERENCE_DIR = Path(__file__).resolve().parent / "reference"
 TUBES_FILE = "tubes.json"
@@ -225,11 +228,10 @@ def format_report(report: dict) -> str:
     return "\n".join(lines)
 
 
-
-
 def _run_scenarios(plant_fmu, controller_fmu, scenarios, stop_time, step, settings):
     runs = []
-    for s in scenarios:
+    for i, s in enumerate(scenarios, 1):
+        log.info("regress: scenario %d/%d, %s", i, len(scenarios), s["name"])
         try:
             runs.append(fmu_loop(str(plant_fmu), str(controller_fmu), payload_kg=s["payload_kg"], step=step,
                                  coupling=s["coupling"], stop_time=stop_time,

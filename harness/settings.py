@@ -12,22 +12,21 @@ import re
 
 from flexarm_fmu import interface
 
-COMPONENTS = interface.ROLES
 _SETTING = re.compile(r"\s*(\w+)\.([\w\[\]]+)\s*=\s*(\S+)\s*")
 
 
 def parse_setting(text: str) -> tuple[str, str, str]:
     """'COMPONENT.NAME=VALUE' as (component, name, value text)."""
     match = _SETTING.fullmatch(text)
-    if not match or match.group(1) not in COMPONENTS:
+    if not match or match.group(1) not in interface.ROLES:
         raise ValueError(f"--set {text!r}: expected COMPONENT.NAME=VALUE with COMPONENT one of "
-                         f"{', '.join(COMPONENTS)}, e.g. plant.damping_ratio=0.011")
+                         f"{', '.join(interface.ROLES)}, e.g. plant.damping_ratio=0.011")
     return match.group(1), match.group(2), match.group(3)
 
 
 def settings_from(texts) -> dict:
     """{'plant': {name: value text}, 'controller': {...}} from ``--set`` texts (later wins)."""
-    settings = {c: {} for c in COMPONENTS}
+    settings = {role: {} for role in interface.ROLES}
     for text in texts or ():
         component, name, value = parse_setting(text)
         settings[component][name] = value

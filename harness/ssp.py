@@ -52,18 +52,17 @@ NS = {
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
     "osp": "http://opensimulationplatform.com/SSP/OSPAnnotations",
 }
-COMPONENTS = interface.ROLES
 PARAMETER_SET = "scenario"  # the name of every component's parameter set (tools that select one by name: Ecos)
 SSV_TYPES = {"Real": "Real", "Integer": "Integer", "Enumeration": "Integer", "Boolean": "Boolean", "String": "String"}
 
 
 def _split_parameters(parameters: dict | None) -> dict[str, dict]:
     """{"plant": {...}, "controller": {...}}, or "component.variable" keys, or bare names (= plant)."""
-    split = {c: {} for c in COMPONENTS}
+    split = {c: {} for c in interface.ROLES}
     for key, value in (parameters or {}).items():
-        if key in COMPONENTS and isinstance(value, dict):
+        if key in interface.ROLES and isinstance(value, dict):
             split[key].update(value)
-        elif "." in key and key.split(".", 1)[0] in COMPONENTS:
+        elif "." in key and key.split(".", 1)[0] in interface.ROLES:
             component, name = key.split(".", 1)
             split[component][name] = value
         else:
@@ -103,18 +102,18 @@ def write_ssp(plant_fmu, controller_fmu, out_path, parameters: dict | None = Non
     start = float(start_time if start_time is not None else (experiment.startTime if experiment and experiment.startTime else 0.0))
     stop = float(stop_time if stop_time is not None else (experiment.stopTime if experiment and experiment.stopTime else 1.0))
     connections = interface.connections(fmu_links(fmus["plant"]))
-    connectors = {c: [] for c in COMPONENTS}
+    connectors = {c: [] for c in interface.ROLES}
     for source, output, target, input_ in connections:
         connectors[source].append((output, "output"))
         connectors[target].append((input_, "input"))
-    sources = {role: f"resources/{interface.COMPONENTS[role].fmu_name}" for role in COMPONENTS}
+    sources = {role: f"resources/{interface.COMPONENTS[role].fmu_name}" for role in interface.ROLES}
     if fmus["plant"].name == fmus["controller"].name:
         raise ValueError("plant and controller FMUs must be different files")
     split = _split_parameters(parameters)
     if "payload_mass" not in split["plant"]:
         split["plant"]["payload_mass"] = _start_value(descriptions["plant"], "payload_mass")
     elements = []
-    for component in COMPONENTS:
+    for component in interface.ROLES:
         variables = {v.name: v for v in descriptions[component].modelVariables}
         lines = [f'      <ssd:Component name="{component}" type="application/x-fmu-sharedlibrary" '
                  f'source="{sources[component]}">', "        <ssd:Connectors>"]
@@ -155,7 +154,7 @@ def write_ssp(plant_fmu, controller_fmu, out_path, parameters: dict | None = Non
         "</ssd:SystemStructureDescription>", ""])
     with zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr("SystemStructure.ssd", ssd)
-        for component in COMPONENTS:
+        for component in interface.ROLES:
             z.write(fmus[component], sources[component])
     return str(out)
 
@@ -250,7 +249,7 @@ def run_ssp_libcosim(path, start_time=None, stop_time=None, step=None, record: d
     execution.add_observer(series)
     execution.add_observer(last)
     columns = []
-    for component in COMPONENTS:
+    for component in interface.ROLES:
         index = execution.slave_index_from_instance_name(component)
         if index is None:
             raise ValueError(f"{path}: no component {component!r}")

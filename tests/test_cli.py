@@ -337,3 +337,16 @@ def test_regress_refuses_fmus_its_references_were_not_made_for(default_fmus, cap
     assert main(["regress", "--fmus", folder]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "inverted the quadratic model" in err and "--plant-geometry linear" in err
+
+
+def test_each_task_installs_what_it_runs():
+    """`tasks.py demo` installs the project alone (not the test tools: libcosim, Exudyn, Ecos, pytest)."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("tasks", Path(__file__).resolve().parents[1] / "tasks.py")
+    tasks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tasks)
+    assert set(tasks.INSTALLS) == set(tasks.COMMANDS)
+    assert tasks.INSTALLS["demo"] == tasks.INSTALLS["bench"] == "."
+    assert tasks.INSTALLS["test"] == ".[dev]"

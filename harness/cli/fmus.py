@@ -63,8 +63,6 @@ def build_arguments(args) -> dict:
                                 payload_mass=arm.payload_mass if args.payload is None else args.payload)
         return dict(trajectory=args.trajectory, plant_arm=plant_arm, cache_dir=cache, portable=args.portable)
     arm, circle, settings = options.arm_and_circle(args)
-    if arm.n_elements < 1:
-        raise ValueError(f"--elements {arm.n_elements} must be >= 1")
     nominal = arm.replace(geometry=args.inversion_geometry or args.plant_geometry)
     plant_arm = arm.replace(geometry=args.plant_geometry,
                             payload_mass=arm.payload_mass if args.payload is None else args.payload)
