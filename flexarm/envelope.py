@@ -1,6 +1,6 @@
 """The stage-1 envelope: stable inversion checked on random arms and motions across every axis a user varies.
 
-Axes (issue "stage 1 wherever the arm can do the motion"): tip payload 0-5 kg; Young's modulus and density
+Axes: tip payload 0-5 kg; Young's modulus and density
 0.9-1.1 x Table 1; each link length and area +-10 %; 2, 3 or 4 links of the Table 1 kind; mesh n_e = 1..8
 (16); the circle's centre moved by up to 1 m in x and y, diameter 1-3 m, either direction, 1 or 2
 revolutions; duration from just below the quasi-static estimate of the shortest valid one up to 60 s. Each
@@ -19,8 +19,8 @@ import numpy as np
 
 from .ik import DEFAULT_DAMPING, WorkspaceError, inverse_kinematics
 from .inversion import (WINDOW_END_TOLERANCE, ImpasseError, InversionError, InversionSettings, MotionTooFastError,
-                        build_trajectory, open_loop_replay, quasi_static_deflection, trajectory_inversion_model)
-from .model import build_model, tip_deflections, tip_position
+                        build_trajectory, open_loop_replay, quasi_static_deflection, stage1_figures)
+from .model import build_model
 from .params import PAPER_ARM, ArmParameters
 from .reference import CircleTrajectory
 
@@ -102,27 +102,18 @@ def random_cases(count: int, seed: int) -> list[EnvelopeCase]:
 
 
 def check_trajectory(arm: ArmParameters, circle: CircleTrajectory, trajectory) -> dict:
-    """The acceptance figures of a stage-1 trajectory and whether each holds."""
-    from .baseline import rigid_inverse_trajectory
-
-    nodal = build_model(arm)
-    q = np.concatenate([trajectory.q_rd, trajectory.q_f], axis=1)
-    tip_error = float(np.linalg.norm(tip_position(nodal, q) - trajectory.tip_desired, axis=1).max())
-    ends = max(float(np.abs(trajectory.q_f[0]).max(initial=0.0)), float(np.abs(trajectory.q_f[-1]).max(initial=0.0)))
-    inversion = trajectory_inversion_model(trajectory)
-    _, replay = open_loop_replay(inversion, trajectory)
-    rigid = rigid_inverse_trajectory(arm, circle, trajectory.times, trajectory.metadata["dls_damping_m"])
-    _, rigid_error = open_loop_replay(inversion, rigid)
-    figures = {"residual": trajectory.metadata["ilc"]["residual"], "tip_error_m": tip_error,
-               "window_end_elastic": ends, "replay_error_m": float(replay.max()),
-               "rigid_error_m": float(rigid_error.max()),
-               "max_deflection_ratio": float((np.abs(tip_deflections(nodal, q)).max(axis=0) / nodal.lengths).max()),
+    """The acceptance figures of a stage-1 trajectory (of ``arm`` for ``circle``) and whether each holds."""
+    computed = stage1_figures(trajectory, circle)
+    figures = {"residual": computed.residual, "tip_error_m": computed.tip_error_m,
+               "window_end_elastic": computed.window_end_elastic, "replay_error_m": computed.replay_error_m,
+               "rigid_error_m": computed.rigid_error_m, "max_deflection_ratio": computed.max_deflection_ratio,
                "inversion": trajectory.metadata["inversion"]["model"],
                "modes": trajectory.metadata["inversion"]["fixed_interface_modes"],
                "gamma_slope_weight": trajectory.metadata["inversion"]["gamma_slope_weight"]}
     failed = [name for name, ok in (
-        ("residual", figures["residual"] <= RESIDUAL_LIMIT), ("tip", tip_error <= TIP_LIMIT),
-        ("window ends", ends <= WINDOW_END_TOLERANCE), ("replay", figures["replay_error_m"] <= REPLAY_LIMIT),
+        ("residual", figures["residual"] <= RESIDUAL_LIMIT), ("tip", figures["tip_error_m"] <= TIP_LIMIT),
+        ("window ends", figures["window_end_elastic"] <= WINDOW_END_TOLERANCE),
+        ("replay", figures["replay_error_m"] <= REPLAY_LIMIT),
         ("rigid baseline", figures["rigid_error_m"] <= RIGID_MATTERS
          or figures["rigid_error_m"] >= RIGID_FACTOR * figures["replay_error_m"])) if not ok]
     return {**figures, "failed": failed}

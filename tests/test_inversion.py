@@ -5,8 +5,9 @@ import pytest
 from scipy.integrate import solve_bvp
 from scipy.interpolate import CubicSpline
 
-from flexarm.inversion import (WINDOW_END_TOLERANCE, InversionError, _linearised_at_rest, build_trajectory,
-                               equations_of_motion_residual, internal_dynamics_poles, open_loop_replay)
+from flexarm.inversion import (WINDOW_END_TOLERANCE, InversionError, build_trajectory, equations_of_motion_residual,
+                               internal_dynamics_poles, open_loop_replay)
+from flexarm.inversion.learning import _linearised_at_rest
 from flexarm.model import build_model, dynamics_terms, tip_deflections
 from flexarm.params import PAPER_ARM
 from flexarm.reference import CircleTrajectory

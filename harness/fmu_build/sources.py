@@ -2,7 +2,9 @@
 
 An FMU vendors the modules of ``flexarm`` and ``flexarm_fmu`` that its slave imports, directly or through
 each other (found by reading their import statements), and nothing else: editing a module an FMU does not
-import changes neither that FMU nor its vendored package names. The hash of the vendored files names the
+import changes neither that FMU nor its vendored package names. An FMU vendors flat modules
+(``flexarm/<name>.py``) only; the library's subpackages (stage 1, ``flexarm/inversion/``) are hashed, never
+vendored (``subpackage_files``). The hash of the vendored files names the
 vendored packages, so FMUs built from different sources never share a module in one process.
 """
 
@@ -26,9 +28,10 @@ def package_dirs(library_dir=None) -> dict[str, Path]:
             FMU_PACKAGE: Path(flexarm_fmu.__file__).parent}
 
 
-def _imports(path: Path, package: str) -> set[tuple[str, str]]:
-    """(package, name) for every import in the file at ``path`` (a module of ``package``): name is a module of
-    the package, or an attribute imported from its __init__ (filtered out by the caller), or "__init__"."""
+def _imports(path: Path, package: str, depth: int = 0) -> set[tuple[str, str]]:
+    """(package, name) for every import in the file at ``path`` (a module of ``package``, ``depth`` subpackage
+    levels below it): name is a module of the package, or an attribute imported from its __init__ (filtered out
+    by the caller), or "__init__". Relative imports within the file's own subpackage are left out."""
     found = set()
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
         if isinstance(node, ast.Import):
@@ -36,6 +39,8 @@ def _imports(path: Path, package: str) -> set[tuple[str, str]]:
                 top, _, rest = alias.name.partition(".")
                 found |= {(top, "__init__"), (top, rest.split(".")[0] or "__init__")}
         elif isinstance(node, ast.ImportFrom):
+            if 0 < node.level <= depth:
+                continue
             top, _, rest = (node.module or "").partition(".")
             if node.level:
                 top, rest = package, node.module or ""
@@ -53,18 +58,35 @@ def vendored_modules(slave_module: str, dirs: dict[str, Path]) -> dict[str, list
     return module_closure({(FMU_PACKAGE, "__init__"), (FMU_PACKAGE, slave_module)}, dirs)
 
 
-def module_closure(start: set[tuple[str, str]], dirs: dict[str, Path]) -> dict[str, list[str]]:
+def module_closure(start: set[tuple[str, str]], dirs: dict[str, Path],
+                   covered: tuple[str, ...] = ()) -> dict[str, list[str]]:
     """{package: [module names]}: the (package, module) pairs of ``start`` and every module of ``dirs``' packages
-    that they import, directly or through each other."""
+    that they import, directly or through each other. Importing a subpackage is an error (it cannot be
+    vendored) unless it is one of ``covered`` (accounted for by the caller)."""
     wanted = set(start)
     todo = list(wanted)
     while todo:
         package, module = todo.pop()
         for found in _imports(dirs[package] / f"{module}.py", package):
-            if found[0] in dirs and found not in wanted and (dirs[found[0]] / f"{found[1]}.py").is_file():
+            if found[0] not in dirs or found in wanted:
+                continue
+            if (dirs[found[0]] / found[1] / "__init__.py").is_file() and found[1] not in covered:
+                raise ValueError(f"{package}.{module} imports the subpackage {found[0]}.{found[1]}: only flat "
+                                 f"modules can be vendored")
+            if (dirs[found[0]] / f"{found[1]}.py").is_file():
                 wanted.add(found)
                 todo.append(found)
     return {package: sorted(m for p, m in wanted if p == package) for package in dirs}
+
+
+def subpackage_files(name: str, library_dir: Path) -> list[Path]:
+    """The files of the library's subpackage ``name`` (``<library_dir>/<name>/*.py``) and of the flat library
+    modules they import, directly or through each other, the library's ``__init__`` included."""
+    files = sorted((library_dir / name).glob("*.py"))
+    start = {(LIBRARY, "__init__")} | {found for path in files for found in _imports(path, LIBRARY, depth=1)
+                                       if found[0] == LIBRARY and (library_dir / f"{found[1]}.py").is_file()}
+    flat = module_closure(start, {LIBRARY: library_dir}, covered=(name,))[LIBRARY]
+    return files + [library_dir / f"{m}.py" for m in flat]
 
 
 def files_hash(files: list[Path], root: Path) -> str:

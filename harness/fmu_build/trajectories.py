@@ -21,14 +21,13 @@ from flexarm.reference import CircleTrajectory
 from flexarm.trajectory import load_trajectory, save_family, save_trajectory
 
 from .archive import read_zip, write_zip
-from .sources import LIBRARY, files_hash, module_closure, package_dirs
+from .sources import LIBRARY, files_hash, package_dirs, subpackage_files
 
 
 def _stage1_sources_hash() -> str:
-    """SHA-256 of the flexarm modules ``build_trajectory`` runs: flexarm.inversion and its imports."""
-    library = {LIBRARY: package_dirs()[LIBRARY]}
-    modules = module_closure({(LIBRARY, "__init__"), (LIBRARY, "inversion")}, library)[LIBRARY]
-    return files_hash([library[LIBRARY] / f"{m}.py" for m in modules], library[LIBRARY])
+    """SHA-256 of the flexarm modules ``build_trajectory`` runs: the flexarm.inversion package and its imports."""
+    library_dir = package_dirs()[LIBRARY]
+    return files_hash(subpackage_files("inversion", library_dir), library_dir)
 
 
 def stage1_cache_key(nominal: ArmParameters, circle: CircleTrajectory, settings: InversionSettings) -> str:
