@@ -2,7 +2,7 @@
 
 This is what the controller FMU adapts to FMI and what the in-process closed loop steps, so the two differ
 only by the FMI layer. It holds the nominal model, the stage-1 trajectory (packed for interpolation), the
-gains and switches, and the feedforward lead (``flexarm.control``).
+gains and switches, and the feedforward lead (``flexarm.control_law``).
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .control import ControllerSettings, control_terms
+from .control_law import ControllerSettings, control_terms
 from .interpolation import interpolator
 from .model import Model
 
@@ -29,7 +29,7 @@ class ControllerOutputs(NamedTuple):
 class ArmController:
     """Eq. 8 on ``nominal_model`` along ``trajectory`` (a Trajectory or a TrajectoryInterpolator).
 
-    ``lead`` (s): how far ahead the feedforward terms are read (see ``flexarm.control``); None means
+    ``lead`` (s): how far ahead the feedforward terms are read (see ``flexarm.control_law``); None means
     ``settings.lead()``."""
 
     def __init__(self, nominal_model: Model, trajectory, settings: ControllerSettings = ControllerSettings(),

@@ -32,10 +32,9 @@ stated ``payload_mass``) of weight w_0 (``prior_weight``):
 summed only over the communication steps (h) with |F[phi]| >= ``excitation``: the estimate is frozen while the
 motion does not excite it (at rest phi = 0 for the horizontal arm).
 
-The first design, least squares of the Eq. 8 feedback effort onto the feedforward's payload sensitivity
-d tau_ff / dm, was measured and dropped: the feedback answers a feedforward deficit through the arm's
-elastic modes, not quasi-statically, and that estimate overshot a 5 kg payload to 7.5 kg by t = 2.5 s (a
-family reaching 7.5 kg, so that its bound did not hide it); this one peaks at 5.05 kg and is 4.98 kg at t = 3 s.
+Why the joint equations and not the Eq. 8 feedback effort: the feedback answers a feedforward deficit through
+the arm's elastic modes, not quasi-statically, so a fit of the effort onto d tau_ff / dm overshoots a 5 kg
+payload to 7.5 kg; this estimate peaks at 5.05 kg and is 4.98 kg at t = 3 s.
 
 Stability argument. Write y_j = phi_j m + r_j, r the error of the elastic estimate (the plant's q_f is not the
 family's at m^, and rings). The estimation error is
@@ -60,7 +59,7 @@ from typing import NamedTuple, Sequence
 import numba
 import numpy as np
 
-from .control import ControllerSettings, _gain_vectors, eq8_rows
+from .control_law import ControllerSettings, _gain_vectors, eq8_rows
 from .controller import ArmController
 from .interpolation import TrajectoryInterpolator, grid_row
 from .model import all_terms, build_model

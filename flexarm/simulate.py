@@ -36,7 +36,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .baseline import rigid_inverse_trajectory
-from .control import ControllerSettings
+from .control_law import ControllerSettings
 from .controller import ArmController
 from .integrator import IntegratorSettings
 from .interpolation import TrajectoryInterpolator

@@ -35,7 +35,7 @@ import os
 import numpy as np
 
 import flexarm
-from flexarm.control import ControllerSettings
+from flexarm.control_law import ControllerSettings
 from flexarm.interpolation import TrajectoryInterpolator
 from flexarm.model import build_model
 from flexarm.params import ArmParameters

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from fmpy import extract
 
-from flexarm.control import ControllerSettings
+from flexarm.control_law import ControllerSettings
 from flexarm.controller import ArmController
 from flexarm.model import build_model, plant_modes
 from flexarm.params import ArmParameters

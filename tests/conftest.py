@@ -10,7 +10,7 @@ import pytest
 from filelock import FileLock
 
 import fmuhelp
-from flexarm.control import ControllerSettings
+from flexarm.control_law import ControllerSettings
 from flexarm.inversion import build_trajectory
 from flexarm.params import PAPER_ARM
 from flexarm.simulate import simulate_closed_loop

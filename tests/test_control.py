@@ -1,4 +1,4 @@
-"""Stage-2 control law (flexarm.control): Eq. 8 against a hand assembly from dynamics_terms / partition,
+"""Stage-2 control law (flexarm.control_law): Eq. 8 against a hand assembly from dynamics_terms / partition,
 Eq. 7 at zero error, the switches, the gains' validation, the lead, interpolation, and the robust-design
 bounds measured along a trajectory."""
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from flexarm.baseline import rigid_inverse_trajectory
-from flexarm.control import ControllerSettings, control_law, control_terms
+from flexarm.control_law import ControllerSettings, control_law, control_terms
 from flexarm.interpolation import TrajectoryInterpolator
 from flexarm.model import build_model, dynamics_terms, partition
 from flexarm.params import ArmParameters

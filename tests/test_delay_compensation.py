@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import fmuhelp as H
-from flexarm.control import ControllerSettings
+from flexarm.control_law import ControllerSettings
 from flexarm.params import PAPER_ARM
 from flexarm.simulate import simulate_closed_loop
 from flexarm.trajectory import load_trajectory

@@ -121,7 +121,7 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
     when both couple the same way (Jacobi with the same compensation), and the exact tip agrees with the
     project's fmpy master in Jacobi order to round-off (Mp = 0)."""
     pytest.importorskip("libcosimpy")
-    from flexarm.control import ControllerSettings
+    from flexarm.control_law import ControllerSettings
     from flexarm.params import PAPER_ARM
     from flexarm.simulate import simulate_closed_loop
     from flexarm.trajectory import load_trajectory

@@ -11,7 +11,7 @@ import pytest
 from fmpy.validation import validate_fmu
 
 import fmuhelp as H
-from flexarm.control import ControllerSettings
+from flexarm.control_law import ControllerSettings
 from flexarm.inversion import build_trajectory
 from flexarm.model import build_model
 from flexarm.params import ArmParameters

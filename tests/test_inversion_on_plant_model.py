@@ -5,7 +5,7 @@ adaptive variant (payload estimated online) on that model."""
 import numpy as np
 import pytest
 
-from flexarm.control import ControllerSettings
+from flexarm.control_law import ControllerSettings
 from flexarm.inversion import build_trajectory, shortest_valid_duration
 from flexarm.metrics import tracking_metrics
 from flexarm.params import PAPER_ARM

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import fmuhelp as H
-from flexarm.control import ControllerSettings
+from flexarm.control_law import ControllerSettings
 from flexarm.inversion import solve_payload_family
 from flexarm.payload import PayloadController, PayloadFamily, interpolation_error
 from flexarm.simulate import simulate_closed_loop

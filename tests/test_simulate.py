@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from flexarm.baseline import rigid_inverse_trajectory
-from flexarm.control import ControllerSettings
+from flexarm.control_law import ControllerSettings
 from flexarm.integrator import IntegratorSettings, initial_state, simulate_open_loop
 from flexarm.model import all_terms, build_model, tip_position
 from flexarm.metrics import tracking_metrics

@@ -13,7 +13,7 @@ and, for the paper arm (n_e = 2), ``open_loop_rtf``: the real-time factor (simul
 10 s ``simulate_open_loop`` run at h = 1 ms. Every figure is the median over ``repeats`` timed runs taken after
 a warm-up (numba compilation and first-call costs excluded); times come from ``time.perf_counter``.
 
-``accuracy_benchmark()`` measures the tip error of the nodal model (today's plant) and of the plant's model,
+``accuracy_benchmark()`` measures the tip error of the nodal model and of the plant's model,
 both with the default integrator at h = 1 ms, against the converged nodal model of the same mesh and geometry
 (max_step 0.1 ms, error_tol 1e-9): after 0.5 s of a 50 N.m torque step on every joint from rest, and over 4 s
 of ``smooth_torque`` (default damping).
