@@ -60,7 +60,7 @@ def _print_table(result, as_json: bool, header, rows) -> None:
 
 
 def bench_plant(args) -> int:
-    from flexarm.bench import benchmark, format_benchmark
+    from flexarm.plant_benchmark import benchmark, format_benchmark
 
     result = benchmark(repeats=args.repeats)
     print(json.dumps(result) if args.json else format_benchmark(result))
@@ -68,7 +68,7 @@ def bench_plant(args) -> int:
 
 
 def bench_accuracy(args) -> int:
-    from flexarm.bench import accuracy_benchmark
+    from flexarm.plant_benchmark import accuracy_benchmark
 
     result = accuracy_benchmark()
     _print_table(result, args.json, ("n_e", "torque step 50 N.m, 0.5 s: nodal / plant",
@@ -80,7 +80,7 @@ def bench_accuracy(args) -> int:
 
 
 def bench_stage1(args) -> int:
-    from flexarm.bench import stage1_benchmark
+    from flexarm.plant_benchmark import stage1_benchmark
 
     result = stage1_benchmark(repeats=args.repeats)
     if args.json:

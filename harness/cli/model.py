@@ -65,12 +65,8 @@ def cmd_modes(args) -> int:
 
 
 def cmd_trajectory(args) -> int:
-    from flexarm.baseline import rigid_inverse_trajectory
-    from flexarm.inversion import build_trajectory, open_loop_replay, trajectory_inversion_model
-    from flexarm.model import build_model, tip_deflections, tip_position
+    from flexarm.inversion import build_trajectory, stage1_figures
     from flexarm.trajectory import save_trajectory
-
-    import numpy as np
 
     params, circle, settings = options.arm_and_circle(args)
     if args.out:
@@ -80,13 +76,7 @@ def cmd_trajectory(args) -> int:
     start = time.perf_counter()
     trajectory = build_trajectory(params, circle, settings=settings)
     wall = time.perf_counter() - start
-    model = build_model(params)
-    inversion = trajectory_inversion_model(trajectory)
-    replay_tip, replay_error = open_loop_replay(inversion, trajectory)
-    rigid = rigid_inverse_trajectory(params, circle, trajectory.times, trajectory.metadata["dls_damping_m"])
-    _, rigid_error = open_loop_replay(inversion, rigid)
-    q = np.concatenate([trajectory.q_rd, trajectory.q_f], axis=1)
-    ilc = trajectory.metadata["ilc"]
+    figures = stage1_figures(trajectory, circle)
     record = trajectory.metadata["inversion"]
     result = {
         "duration_s": circle.duration,
@@ -95,14 +85,14 @@ def cmd_trajectory(args) -> int:
         "circle": trajectory.metadata["circle"],
         "inversion": {key: record[key] for key in ("model", "fixed_interface_modes", "coordinates_per_link",
                                                   "gamma_slope_weight", "output", "decay_rate_1_s")},
-        "window_s": [trajectory.t_start, trajectory.t_end],
-        "max_qdd": float(np.linalg.norm(trajectory.q_rd_ddot, axis=1).max()),
-        "max_tip_deflection_m": np.abs(tip_deflections(model, q)).max(axis=0).tolist(),
-        "ilc_iterations": ilc["trials"],
-        "residual": ilc["residual"],
-        "tip_error_max_m": float(np.linalg.norm(tip_position(model, q) - trajectory.tip_desired, axis=1).max()),
-        "replay_tip_error_max_m": float(replay_error.max()),
-        "rigid_tip_error_max_m": float(rigid_error.max()),
+        "window_s": list(figures.window_s),
+        "max_qdd": figures.max_joint_acceleration,
+        "max_tip_deflection_m": figures.tip_deflection_max_m.tolist(),
+        "ilc_iterations": figures.ilc_trials,
+        "residual": figures.residual,
+        "tip_error_max_m": figures.tip_error_m,
+        "replay_tip_error_max_m": figures.replay_error_m,
+        "rigid_tip_error_max_m": figures.rigid_error_m,
         "wall_s": wall,
     }
     if args.out:
@@ -111,7 +101,7 @@ def cmd_trajectory(args) -> int:
     if args.plot:
         from flexarm.plots import plot_trajectory
 
-        result["plots"] = [str(p) for p in plot_trajectory(trajectory, args.plot, replay_tip)]
+        result["plots"] = [str(p) for p in plot_trajectory(trajectory, args.plot, figures.replay_tip)]
     if args.json:
         print(json.dumps(result))
         return 0
