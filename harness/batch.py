@@ -275,15 +275,23 @@ def write_table(rows: list[dict], path) -> str:
     return path
 
 
-def plot_summary(rows: list[dict], path) -> str:
-    """PNG: max and RMS exact-tip error vs payload for the successful rows, failed cases marked on the axis."""
+def plot_summary(rows: list[dict], path, *, seed: int | None = None) -> str:
+    """PNG: max and RMS exact-tip error vs payload for the successful rows, failed cases marked on the x axis;
+    titled with the number of runs (and the Monte Carlo ``seed``, if given). Several variants share a log
+    axis, labelled in one SI length unit as plain numbers."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    from .report import length_unit
 
     ok = [r for r in rows if r.get("status") == "ok"]
     bad = [r for r in rows if r.get("status") != "ok"]
-    fig, ax = plt.subplots(figsize=(6, 4))
+    errors = [r[key] for r in ok for key in ("tip_error_max_m", "tip_error_rms_m") if r[key] > 0]
+    # the unit of the errors' geometric mean keeps the labels short at both ends
+    scale, unit = length_unit(math.exp(np.mean(np.log(errors)))) if errors else (1e-3, "mm")
+    fig, ax = plt.subplots(figsize=(6.4, 4))
     variants = list(dict.fromkeys(r.get("variant") for r in ok))
     # a payload sweep (nothing else varies) is a curve; Monte Carlo cases (E, rho vary too) are a scatter
     scatter = any(r.get(k) != ok[0].get(k) for r in ok for k in ("youngs_modulus", "density")) if ok else False
@@ -293,16 +301,25 @@ def plot_summary(rows: list[dict], path) -> str:
         order = np.argsort(m)
         tag = f"{variant}: " if variant else ""
         for key, style, label in (("tip_error_max_m", "o-", "max"), ("tip_error_rms_m", "s--", "RMS")):
-            ax.plot(m[order], 1e3 * np.array([r[key] for r in mine])[order], style[0] if scatter else style,
+            ax.plot(m[order], np.array([r[key] for r in mine])[order] / scale, style[0] if scatter else style,
                     ms=3, alpha=0.7 if scatter else 1.0, label=f"{tag}tip error {label}")
     if len(variants) > 1:
         ax.set_yscale("log")
-    if bad:
-        ax.plot([r.get("payload_mass", math.nan) for r in bad], [0] * len(bad), "rx", label=f"{len(bad)} failed")
-    ax.set_xlabel("payload mass [kg]")
-    ax.set_ylabel("tip error [mm]")
-    ax.grid(True)
-    ax.legend()
+        decades = math.log10(max(errors) / min(errors)) if errors else 0.0
+        # labels as dense as the range needs, all of one kind (matplotlib mixes 10^k and 2x10^k on short ones)
+        subs = np.arange(1.0, 10.0) if decades < 1 else (1.0, 2.0, 5.0) if decades < 3 else (1.0,)
+        ax.yaxis.set_major_locator(LogLocator(subs=subs))
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda y, _: np.format_float_positional(y, trim="-")))
+        ax.yaxis.set_minor_formatter(NullFormatter())
+    if bad:  # at the bottom edge: a log axis has no 0
+        ax.plot([r.get("payload_mass", math.nan) for r in bad], [0] * len(bad), "rx", clip_on=False,
+                transform=ax.get_xaxis_transform(), label=f"{len(bad)} failed")
+    ax.set_xlabel("payload mass (kg)")
+    ax.set_ylabel(f"tip error ({unit})")
+    ax.set_title(f"Exact tip error against payload: {len(rows)} runs"
+                 + (f", {len(bad)} failed" if bad else "") + (f", seed {seed}" if seed is not None else ""))
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
