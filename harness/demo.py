@@ -27,6 +27,7 @@ COUPLING_RUNS = (("Gauss-Seidel (in process)", "inprocess", "gauss-seidel", Fals
                  ("Gauss-Seidel (FMUs, fmpy master)", "fmu", "gauss-seidel", False),
                  ("Jacobi (FMUs, fmpy master)", "fmu", "jacobi", False))
 ADAPTIVE = {"payload_estimation": True}  # the controller FMU's adaptive variant
+FMU_MASTER = "through the FMUs (fmpy master)"
 
 
 def _estimate_metrics(times, estimate) -> dict:
@@ -49,6 +50,7 @@ def _variant_row(result, label=None) -> dict:
 
 def run_demo(out_dir, rest: float = 8.0) -> dict:
     """Everything of the main job into ``out_dir``; returns the results (``results.json``'s content)."""
+    import fmpy
     from fmpy.util import write_csv
 
     from flexarm.metrics import tracking_metrics
@@ -61,9 +63,9 @@ def run_demo(out_dir, rest: float = 8.0) -> dict:
 
     from .bench import loop_benchmark
     from .closed_loop import fmu_loop, loop_report, loop_trace
-    from .fmu_build import build_all
+    from .fmu_build import STEP_SIZE, build_all
     from .fmu_build.trajectories import stage1_trajectory
-    from .report import write_report
+    from .report import run_metadata, write_report
     from .results import RESULTS_FILE, render, robust_bound_figures, stage1_figures
 
     out = Path(out_dir)
@@ -75,6 +77,7 @@ def run_demo(out_dir, rest: float = 8.0) -> dict:
     family = PayloadFamily(sorted([trajectory, *load_family(built["fmi2"]["payload_family"])],
                                   key=lambda tr: tr.arm.payload_mass))
     arm = trajectory.arm  # the default build's model: the paper arm with the plant's geometry
+    motion_end = trajectory.metadata["duration_s"]
     stage1_plots = plot_trajectory(trajectory, plots)
 
     rows, figures = [], {}
@@ -82,7 +85,8 @@ def run_demo(out_dir, rest: float = 8.0) -> dict:
     for i, (variant, payload) in enumerate(runs, 1):
         log.info("demo: in process %d/%d: %s, %g kg", i, len(runs), variant, payload)
         result = run_variant(variant, payload, trajectory, plant_params=arm, extra_rest=rest, family=family)
-        figures[variant, payload] = plot_closed_loop(result, plots, f"{variant}_{payload:g}kg")
+        figures[variant, payload] = plot_closed_loop(result, plots, f"{variant}_{payload:g}kg", variant=variant,
+                                                     payload_kg=payload, motion_end=motion_end)
         rows.append(_variant_row(result))
 
     # the paper's method: stage 1 on the linear model, on the linear plant (the paper's scenario) and on the
@@ -108,7 +112,8 @@ def run_demo(out_dir, rest: float = 8.0) -> dict:
                     csv_files.append(out / f"fmu_result_{payload:g}kg.csv")
                     write_csv(str(csv_files[-1]), run.result)
                     figures["robust, FMUs (fmpy master)", payload] = plot_closed_loop(
-                        loop_trace(run), plots, f"fmu_{payload:g}kg")
+                        loop_trace(run), plots, f"fmu_{payload:g}kg", variant="robust", payload_kg=payload,
+                        master=FMU_MASTER, motion_end=motion_end)
                     rows.append({**metrics, "variant": "robust, FMUs (fmpy master)", "fmu": True})
             else:  # the same window as the FMUs' DefaultExperiment: the trajectory window, no extra rest
                 metrics = tracking_metrics(simulate_closed_loop(arm, None, trajectory, payload=payload,
@@ -121,13 +126,15 @@ def run_demo(out_dir, rest: float = 8.0) -> dict:
         run = fmu_loop(plant, controller, payload, controller_start=ADAPTIVE)
         csv_files.append(out / f"fmu_result_adaptive_{payload:g}kg.csv")
         write_csv(str(csv_files[-1]), run.result)
-        figures["adaptive, FMUs (fmpy master)", payload] = plot_closed_loop(loop_trace(run), plots,
-                                                                            f"fmu_adaptive_{payload:g}kg")
+        figures["adaptive, FMUs (fmpy master)", payload] = plot_closed_loop(
+            loop_trace(run), plots, f"fmu_adaptive_{payload:g}kg", variant="adaptive", payload_kg=payload,
+            master=FMU_MASTER, motion_end=motion_end)
         estimate = run.result["controller.payload_estimate"]
         rows.append({**loop_report(run, payload), "variant": "adaptive, FMUs (fmpy master)", "fmu": True,
                      **_estimate_metrics(run.result["time"], estimate)})
         estimate_plots.append(plot_payload_estimate(run.result["time"], estimate, payload,
-                                                    plots / f"payload_estimate_fmu_{payload:g}kg.png"))
+                                                    plots / f"payload_estimate_fmu_{payload:g}kg.png",
+                                                    master=FMU_MASTER, motion_end=motion_end))
     results = {"rest_s": rest, "geometry": arm.geometry, "stage1": stage1_figures(trajectory), "stage2": rows,
                "coupling": coupling, "robust_bounds": robust_bound_figures(arm, trajectory)}
     (out / RESULTS_FILE).write_text(json.dumps(results, indent=1) + "\n")
@@ -135,5 +142,12 @@ def run_demo(out_dir, rest: float = 8.0) -> dict:
     (out / "results.md").write_text(table + "\n")
     log.info("demo: FMU loop benchmark (one run)")
     benchmark = loop_benchmark(plant, controller, repeats=1)
-    write_report(out / "report.html", rows, figures, stage1_plots, benchmark, notes=table.split("\n\n", 1)[1].strip())
+    metadata = run_metadata(
+        arm={"links": arm.n_links, "elements per link": arm.n_elements, "plant geometry": arm.geometry,
+             "inversion model": trajectory.metadata["inversion"]["model"], "inversion geometry": arm.geometry,
+             "payload family (kg)": ", ".join(f"{m:g}" for m in family.payloads)},
+        master={"fmpy": fmpy.__version__, "coupling": "Gauss-Seidel (and Jacobi in the coupling table)",
+                "step (s)": STEP_SIZE})
+    write_report(out / "report.html", rows, figures, stage1_plots, benchmark, notes=table.split("\n\n", 1)[1].strip(),
+                 metadata=metadata, csv_files=csv_files, estimate_figures=estimate_plots, motion_end_s=motion_end)
     return results

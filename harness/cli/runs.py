@@ -296,7 +296,7 @@ def cmd_batch(args) -> int:
     rows = run_batch(plant, controller, cases, workers=args.workers, scheduler=args.scheduler,
                      progress=progress_enabled(), engine=args.engine)
     table = write_table(rows, args.out)
-    plot = plot_summary(rows, str(Path(args.out).with_suffix(".png")))
+    plot = plot_summary(rows, str(Path(args.out).with_suffix(".png")), seed=args.seed if args.samples else None)
     failed = sum(r.get("status") != "ok" for r in rows)
     summary = variant_summary(rows)
     if args.json:
