@@ -99,15 +99,6 @@ def _derivatives(x, h, left, right):
     return d1, d2
 
 
-def equations_of_motion_residual(model: Model, q, qd, qdd, tau):
-    """Eq. 5 residual M q'' + V + g + D q' + K q - B tau and the inertial part M q'', along samples."""
-    M, V, G = dynamics_terms(model, q, qd)
-    inertial = np.einsum("kij,kj->ki", M, qdd)
-    residual = inertial + V + G + elastic_forces(model, q, qd)
-    residual[:, : model.n_links] -= tau
-    return residual, inertial
-
-
 @numba.njit(cache=True)
 def _fill_band(ab, kl, ku, a_of_t, d_ff, k_ff, h, left, right):
     """Band storage (LAPACK gb layout) of the learning operator; see ``_LearningOperator``."""
