@@ -28,6 +28,8 @@ COUPLING_RUNS = (("Gauss-Seidel (in process)", "inprocess", "gauss-seidel", Fals
                  ("Jacobi (FMUs, fmpy master)", "fmu", "jacobi", False))
 ADAPTIVE = {"payload_estimation": True}  # the controller FMU's adaptive variant
 FMU_MASTER = "through the FMUs (fmpy master)"
+# the paper's method beside the default build: its linear stage 1 on the linear plant and on the quadratic one
+PAPER_ROWS = ("robust, paper's model (linear plant and stage 1)", "robust, paper's linear stage 1 on the quadratic plant")
 
 
 def _estimate_metrics(times, estimate) -> dict:
@@ -46,6 +48,13 @@ def _variant_row(result, label=None) -> dict:
     if result.payload_estimate is not None:
         row.update(_estimate_metrics(result.times, result.payload_estimate))
     return row
+
+
+def _completed(run, what: str):
+    """``run`` if it reached the end of its window; a run cut short must not become a table row."""
+    if not run.completed:
+        raise RuntimeError(f"{what}: the co-simulation stopped early: {run.message}")
+    return run
 
 
 def run_demo(out_dir, rest: float = 8.0) -> dict:
@@ -94,8 +103,7 @@ def run_demo(out_dir, rest: float = 8.0) -> dict:
     paper_arm = PAPER_ARM.replace(payload_mass=0.0)
     log.info("demo: the paper's linear inversion")
     linear = load_trajectory(stage1_trajectory(paper_arm, CircleTrajectory(), out / "cache"))
-    for label, plant_arm in (("robust, paper's model (linear plant and stage 1)", paper_arm),
-                             ("robust, paper's linear stage 1 on the quadratic plant", arm)):
+    for label, plant_arm in zip(PAPER_ROWS, (paper_arm, arm)):
         for payload in PAYLOADS_KG:
             rows.append(_variant_row(run_variant("robust", payload, linear, plant_params=plant_arm,
                                                  extra_rest=rest), label))
@@ -106,7 +114,7 @@ def run_demo(out_dir, rest: float = 8.0) -> dict:
         for column, (label, engine, scheme, predicted) in zip(coupling["columns"], COUPLING_RUNS):
             log.info("demo: %s, %g kg", label, payload)
             if engine == "fmu":
-                run = fmu_loop(plant, controller, payload, coupling=scheme)
+                run = _completed(fmu_loop(plant, controller, payload, coupling=scheme), f"{label}, {payload:g} kg")
                 metrics = loop_report(run, payload)
                 if scheme == "gauss-seidel":
                     csv_files.append(out / f"fmu_result_{payload:g}kg.csv")
@@ -123,7 +131,8 @@ def run_demo(out_dir, rest: float = 8.0) -> dict:
     estimate_plots = []
     for payload in PAYLOADS_KG:  # the adaptive variant through the FMUs: the payload estimated online from 0 kg
         log.info("demo: adaptive (FMUs, fmpy master), %g kg", payload)
-        run = fmu_loop(plant, controller, payload, controller_start=ADAPTIVE)
+        run = _completed(fmu_loop(plant, controller, payload, controller_start=ADAPTIVE),
+                         f"adaptive (FMUs), {payload:g} kg")
         csv_files.append(out / f"fmu_result_adaptive_{payload:g}kg.csv")
         write_csv(str(csv_files[-1]), run.result)
         figures["adaptive, FMUs (fmpy master)", payload] = plot_closed_loop(

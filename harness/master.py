@@ -272,10 +272,14 @@ def _fmi3_do_step(slave):
     return lambda component, t, h, no_set: do_step(component, t, h, fmi3Boolean(True), *map(byref, flags), byref(last))
 
 
-# Wall-clock limit of a co-simulation: WALL_LIMIT_S + WALL_LIMIT_PER_STEP_S per communication step, 50x the
-# ~0.2 ms a step of the paper FMUs takes, so an FMU whose physics crawls ends the run instead of hanging it.
+# Wall-clock limit of a co-simulation, so that an FMU whose physics crawls ends the run instead of hanging it:
+# WALL_LIMIT_S plus, per communication step, the larger of WALL_LIMIT_PER_STEP_S (50x the ~0.2 ms a step of the
+# paper FMUs takes) and STEP_COST_FACTOR times the step cost measured on this machine now, over steps
+# 100-300 (after the first steps' compilation and caching): a loaded machine gets a proportionally longer limit.
 WALL_LIMIT_S = 30.0
 WALL_LIMIT_PER_STEP_S = 10e-3
+STEP_COST_FACTOR = 50.0
+_MEASURED_STEPS = (100, 300)
 
 
 def simulate_system(components: list[Component], connections, step: float = 1e-3, start_time=None,
@@ -289,7 +293,8 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
     communication point's exchange, i.e. the values passed on. ``progress`` is an optional callable(t)
     called every 1000 steps. A failing call (status discard, error or fatal) ends the run with
     ``completed`` False, the rows before it kept and ``message`` naming the component, function and time;
-    so does running longer than ``max_wall_s`` (default WALL_LIMIT_S + WALL_LIMIT_PER_STEP_S per step).
+    so does running longer than ``max_wall_s`` (default: from WALL_LIMIT_S and the measured step cost, see
+    WALL_LIMIT_S).
     """
     check_coupling(coupling)
     if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
@@ -380,7 +385,14 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
                 if k % 100 == 0:
                     if progress is not None and k % 1000 == 0:
                         progress(t)
-                    if _time.perf_counter() > deadline:
+                    now = _time.perf_counter()
+                    if max_wall_s is None and k == _MEASURED_STEPS[0]:
+                        measured_from = now
+                    elif max_wall_s is None and k == _MEASURED_STEPS[1]:
+                        per_step = max(WALL_LIMIT_PER_STEP_S, STEP_COST_FACTOR * (now - measured_from) /
+                                       (_MEASURED_STEPS[1] - _MEASURED_STEPS[0]))
+                        deadline = max(deadline, now + WALL_LIMIT_S + per_step * (n_steps - k))
+                    if now > deadline:
                         completed, message, kept = False, (f"wall-clock limit of {deadline - wall:.3g} s exceeded at "
                                                            f"t = {t:.6g} s (step {k} of {n_steps})"), k + 1
                         break

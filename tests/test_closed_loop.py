@@ -10,6 +10,7 @@ import pytest
 from flexarm.metrics import tracking_metrics
 from flexarm.params import PAPER_ARM
 from flexarm.simulate import run_variant
+from harness.demo import PAPER_ROWS
 
 EXTRA_REST = 8.0  # s after the trajectory window: long enough to tell settling from drift
 RESULTS = json.loads((Path(__file__).resolve().parent / "data" / "results.json").read_text())
@@ -33,7 +34,7 @@ def runs(paper_trajectory):
     return results
 
 
-PAPER_ROW = "robust, paper's model (linear plant and stage 1)"  # the README's row of the paper's scenario
+PAPER_ROW = PAPER_ROWS[0]  # the README's row of the paper's scenario
 
 
 def test_runs_match_the_committed_results(runs):

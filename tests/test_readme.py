@@ -37,7 +37,9 @@ def test_committed_results_have_every_variant_at_both_payloads():
 
     from flexarm.simulate import VARIANTS
 
+    from harness.demo import PAPER_ROWS
+
     rows = json.loads(RESULTS.read_text())["stage2"]
     in_process = {(r["variant"], r["payload_kg"]) for r in rows if not r.get("fmu")}
-    assert in_process == {(v, p) for v in VARIANTS for p in (0.0, 5.0)}
+    assert in_process == {(v, p) for v in (*VARIANTS, *PAPER_ROWS) for p in (0.0, 5.0)}
     assert {r["payload_kg"] for r in rows if r.get("fmu")} == {0.0, 5.0}
