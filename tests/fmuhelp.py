@@ -18,7 +18,7 @@ from flexarm.params import PAPER_ARM
 from flexarm.reference import CircleTrajectory
 from flexarm_fmu import interface
 from harness.fmu_build import build_fmus
-from harness.fmu_build.shim import SHIM_SOURCES  # the FMI 2.0 and 3.0 headers
+from harness.fmu_build.shim import FMI_HEADERS
 from harness.fmu_build.trajectories import stage1_trajectory
 from harness.master import fmi_log  # the one process-wide logger: fmpy keeps only the last
 
@@ -152,6 +152,6 @@ def compile_c_host(dest: Path, fmi: int = 2) -> Path:
     gcc = shutil.which("gcc")
     if gcc is None:
         pytest.skip(f"gcc not found: cannot compile the C host {HOST_SOURCES[fmi]}")
-    subprocess.run([gcc, "-O2", "-Wall", "-o", str(dest), str(HOST_SOURCES[fmi]), "-ldl", f"-I{SHIM_SOURCES}"],
+    subprocess.run([gcc, "-O2", "-Wall", "-o", str(dest), str(HOST_SOURCES[fmi]), "-ldl", f"-I{FMI_HEADERS}"],
                    check=True)
     return dest

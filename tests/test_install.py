@@ -47,8 +47,8 @@ def test_wheel_installed_outside_the_checkout_builds_and_runs_both_fmus(tmp_path
     (wheel,) = (tmp_path / "wheels").glob("flexarm_fmu-*.whl")
     with zipfile.ZipFile(wheel) as z:
         names = set(z.namelist())
-    assert {"flexarm_fmu/shim/fmu_shim.c", "flexarm_fmu/shim/fmi2Functions.h", "flexarm_fmu/shim/fmu_shim3.c",
-            "flexarm_fmu/shim/shim_python.h", "flexarm_fmu/shim/fmi3Functions.h", "flexarm_fmu/fmi2_entry.py",
+    assert {"flexarm_fmu/shim/fmu_shim.c", "flexarm_fmu/shim/fmi/fmi2Functions.h", "flexarm_fmu/shim/fmu_shim3.c",
+            "flexarm_fmu/shim/shim_python.h", "flexarm_fmu/shim/fmi/fmi3Functions.h", "flexarm_fmu/fmi2_entry.py",
             "harness/reference/payload0_gauss-seidel.csv"} <= names
     venv.EnvBuilder(with_pip=False).create(tmp_path / "venv")
     python, bin_dir = tmp_path / "venv" / "bin" / "python", tmp_path / "venv" / "bin"

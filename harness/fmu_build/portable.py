@@ -38,7 +38,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from .archive import read_zip, write_zip
-from .shim import SHIM_SOURCES
+from .shim import FMI_HEADERS, SHIM_SOURCES
 
 RUNTIME = "resources/runtime"
 PYTHON_HOME = f"{RUNTIME}/python"
@@ -79,7 +79,7 @@ def compile_runtime_binaries(tmp: Path, fmi: int = 2) -> dict[str, Path]:
         return {}
     proxy, server = tmp / f"proxy{fmi}.so", tmp / f"fmu-server{fmi}"
     proxy_source, server_source, _ = RUNTIME_SOURCES[fmi]
-    common = ["-O2", f"-I{SHIM_SOURCES}"]
+    common = ["-O2", f"-I{FMI_HEADERS}"]
     subprocess.run([gcc, "-shared", "-fPIC", *common, "-o", str(proxy), str(SHIM_SOURCES / proxy_source),
                     f'-DLIBPYTHON_SONAME="{libpython_soname()}"'], check=True, capture_output=True)
     subprocess.run([gcc, *common, "-o", str(server), str(SHIM_SOURCES / server_source), "-ldl"],

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import flexarm_fmu
 
-SHIM_SOURCES = Path(flexarm_fmu.__file__).parent / "shim"  # the shims' C sources and the FMI 2.0 and 3.0 headers
+SHIM_SOURCES = Path(flexarm_fmu.__file__).parent / "shim"  # the C sources of the shims and of the portable proxy
+FMI_HEADERS = SHIM_SOURCES / "fmi"  # the FMI 2.0 and 3.0 standard headers, as the Modelica Association publishes them
 SOURCES = {2: "fmu_shim.c", 3: "fmu_shim3.c"}  # by FMI version
 
 
@@ -28,7 +29,8 @@ def compile_shim(out: Path, fmi: int = 2, portable: bool = False) -> Path | None
     libpython, home = ("", "") if portable else (Path(libdir) / ldlib, sys.base_prefix)
     cmd = [gcc, "-shared", "-fPIC", "-O2", "-o", str(out), str(SHIM_SOURCES / SOURCES[fmi]),
            f'-DLIBPYTHON_PATH="{libpython}"', f'-DLIBPYTHON_SONAME="{ldlib}"',
-           f'-DPYTHONHOME_DEFAULT="{home}"', f'-DBUILD_PYTHON="{sys.version_info[0]}.{sys.version_info[1]}"', "-ldl", "-Wl,-z,nodelete", f"-I{SHIM_SOURCES}"]
+           f'-DPYTHONHOME_DEFAULT="{home}"', f'-DBUILD_PYTHON="{sys.version_info[0]}.{sys.version_info[1]}"', "-ldl", "-Wl,-z,nodelete",
+           f"-I{FMI_HEADERS}"]
     subprocess.run(cmd, check=True, capture_output=True)
     return out
 

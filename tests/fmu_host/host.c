@@ -2,7 +2,7 @@
  * Usage: ./host <plant_unzip_dir> <controller_unzip_dir> [steps=1000] [h=0.001] [t0=0]
  *        ./host --loop <loop_unzip_dir> [steps] [h] [t0]   (one FMU with outputs q[1..3], tip_x, tip_y: stepped)
  * Loads <dir>/binaries/linux64/<modelIdentifier>.so with dlopen(RTLD_NOW|RTLD_LOCAL).
- * build: gcc -O2 -Wall -o host host.c -ldl -I../../flexarm_fmu/shim
+ * build: gcc -O2 -Wall -o host host.c -ldl -I../../flexarm_fmu/shim/fmi
  */
 #include <dlfcn.h>
 #include <stdarg.h>

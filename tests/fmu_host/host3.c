@@ -3,7 +3,7 @@
  * Loads <dir>/binaries/x86_64-linux/<modelIdentifier>.so with dlopen(RTLD_NOW|RTLD_LOCAL).
  * --bad: after the loop, bad input through the C API to the plant, each case printed as "BAD <case> status=<s>",
  * then one more plant step ("AFTER status=<s>": the instance is still usable), then terminate and free.
- * build: gcc -O2 -Wall -o host3 host3.c -ldl -I../../flexarm_fmu/shim
+ * build: gcc -O2 -Wall -o host3 host3.c -ldl -I../../flexarm_fmu/shim/fmi
  */
 #include <dlfcn.h>
 #include <stdio.h>
