@@ -68,7 +68,7 @@ from .params import ArmParameters
 from .trajectory import ARRAY_FIELDS, Trajectory, check_family
 
 __all__ = ["PayloadFamily", "EstimatorSettings", "PayloadControllerOutputs", "PayloadController",
-           "interpolation_error"]
+           "interpolation_error", "state_record", "state_from_record"]
 
 
 # the fields that differ between members (the time grid and the tip reference are common to all)
@@ -285,6 +285,72 @@ class PayloadController:
             last = state["last"]
             self._last = None if last is None else tuple(np.copy(v) if isinstance(v, np.ndarray) else v
                                                          for v in last)
+
+
+_STATE_SCALARS = ("estimate", "prior", "sum_py", "sum_pp")
+_LAST_EVIDENCE = ("q", "dq", "tau", "ahead")  # the arrays of the last evaluation, after its time (``_last``)
+STATE_RECORD_NAMES = (*_STATE_SCALARS, "y_f", "phi_f", "last_t", *(f"last_{k}" for k in _LAST_EVIDENCE))
+
+
+def state_record(state: dict | None) -> dict:
+    """A ``PayloadController.get_state`` (None: no controller yet) as {name in STATE_RECORD_NAMES: float64 array,
+    None where absent}: plain arrays, the form an FMU state stores."""
+    record = dict.fromkeys(STATE_RECORD_NAMES)
+    if state is None:
+        return record
+    for key in _STATE_SCALARS:
+        if key in state:
+            record[key] = np.array([float(state[key])])
+    for key in ("y_f", "phi_f"):
+        if key in state:
+            record[key] = np.asarray(state[key], float)
+    if state.get("last") is not None:
+        t, *arrays = state["last"]
+        record["last_t"] = np.array([float(t)])
+        record.update({f"last_{k}": np.asarray(a, float) for k, a in zip(_LAST_EVIDENCE, arrays)})
+    return record
+
+
+def state_from_record(record: dict, n_joints: int, estimation: bool) -> dict | None:
+    """``state_record``'s inverse for a record from outside (an FMU state handed back by a host): the state for
+    ``PayloadController.set_state`` of a controller of ``n_joints`` joints with or without ``estimation``, None
+    if the record holds none. Every value is checked: ValueError naming the first that does not fit."""
+    def number(key):
+        v = record.get(key)
+        if v is None:
+            return None
+        if not (isinstance(v, np.ndarray) and v.dtype.kind == "f" and v.shape == (1,) and np.isfinite(v).all()):
+            raise ValueError(f"payload estimator state: {key} = {v!r} is not one finite number")
+        return float(v[0])
+
+    def vector(key, size=None):
+        v = record.get(key)
+        if v is None:
+            return None
+        if not (isinstance(v, np.ndarray) and v.dtype.kind == "f" and v.ndim == 1 and (size is None or v.size == size)):
+            raise ValueError(f"payload estimator state: {key} is not {size or 'a vector of'} numbers")
+        return v.copy()
+
+    scalars = {key: number(key) for key in _STATE_SCALARS}
+    if scalars["estimate"] is None:
+        return None
+    state = {"estimate": scalars["estimate"]}
+    if scalars["prior"] is None:  # saved without estimation
+        if estimation:
+            raise ValueError("payload estimator state: saved without estimation, the controller estimates")
+        return state
+    if None in scalars.values():
+        raise ValueError("payload estimator state: incomplete")
+    state.update(scalars, y_f=vector("y_f", n_joints), phi_f=vector("phi_f", n_joints))
+    if state["y_f"] is None or state["phi_f"] is None:
+        raise ValueError("payload estimator state: the filtered signals are missing")
+    t = number("last_t")
+    last = [vector("last_q", n_joints), vector("last_dq", n_joints), vector("last_tau", n_joints),
+            vector("last_ahead")]
+    if t is not None and any(a is None for a in last):
+        raise ValueError("payload estimator state: the last evidence is incomplete")
+    state["last"] = None if t is None else (t, *last)
+    return state
 
 
 def payload_regression(q_r, dq_r, ddq_r, tau, elastic, kernel_base, kernel_unit):

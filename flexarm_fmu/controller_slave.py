@@ -6,8 +6,8 @@ into ``resources/trajectory.npz`` and loaded with ``flexarm.trajectory.load_traj
 (checked against the nominal arm), with the payload family's other members from
 ``resources/payload_family.npz``: the law is ``flexarm.payload.PayloadController``, the feedforward scheduled on
 ``payload_mass`` or its online estimate (at the nominal payload without estimation: the ArmController of the
-trajectory itself, the paper's robust controller). tau is direct feedthrough: it is computed from the inputs q, dq set last
-whenever it is read, at the controller's current time, with the same feedforward lead as
+trajectory itself, the paper's robust controller). tau is direct feedthrough: it is computed from the inputs q,
+dq set last whenever it is read, at the controller's current time, with the same feedforward lead as
 ``flexarm.simulate.simulate_closed_loop`` (half the DefaultExperiment step).
 
 The trajectory's clock: the trajectory starts at the experiment's start time (fmi2SetupExperiment,
@@ -25,6 +25,10 @@ stability. ``input_delay_steps`` = 0 or 1 overrides it.
 The torque the plant holds over a step is the first tau read after the controller's last doStep (or its
 initialisation): later reads in the same step (Ecos reads every output again after the exchange) return the
 value of the inputs then set and change nothing.
+
+FMU state: the slave's clock, input timing and delay predictions, and the payload estimator's state as
+``flexarm.payload.state_record`` gives it (records ``estimator.*``), checked by ``flexarm.payload.state_from_record``
+when a host hands a state back.
 """
 
 from __future__ import annotations
@@ -39,7 +43,8 @@ from flexarm.control import ControllerSettings
 from flexarm.interpolation import TrajectoryInterpolator
 from flexarm.model import build_model
 from flexarm.params import ArmParameters
-from flexarm.payload import PayloadController, PayloadControllerOutputs, PayloadFamily
+from flexarm.payload import (PayloadController, PayloadControllerOutputs, PayloadFamily, state_from_record,
+                             state_record)
 from flexarm.prediction import DelayCompensator
 from flexarm.trajectory import TrajectoryFileError, load_family, load_trajectory
 
@@ -48,6 +53,7 @@ from . import glue
 # measurement_time matches the controller's time (or the step before) to this fraction of the step: both come
 # from the master's clock, which may round differently in the two FMUs (sums of steps, ~1e-12 s)
 AGE_TOLERANCE = 1e-6
+ESTIMATOR_PREFIX = "estimator."  # the FMU state's records of the payload estimator (flexarm.payload.state_record)
 
 
 class RobustController(glue.FlexarmSlave):
@@ -70,8 +76,9 @@ class RobustController(glue.FlexarmSlave):
         self._reported = set()
         self._compensator = None  # DelayCompensator of the nominal model and trajectory, once a delay is seen
         self._nominal_trajectory = None  # (nominal arm, stage-1 trajectory) the compensator is built from
-        self._tau_vrs = frozenset(vr for vr, v in self._variables.items() if v.signal.name == "tau")
-        self._stamp_vr = next(vr for vr, v in self._variables.items() if v.signal.name == "measurement_time")
+        variables = self.interface_variables().items()
+        self._tau_vrs = frozenset(vr for vr, v in variables if v.signal.name == "tau")
+        self._stamp_vr = next(vr for vr, v in variables if v.signal.name == "measurement_time")
         self._stamp_set = False  # the master has set measurement_time: its start value is no measurement
         self._reset_delay_tracking()
 
@@ -290,8 +297,11 @@ class RobustController(glue.FlexarmSlave):
                 "prediction_times": np.array([time for time, _ in predictions], float),
                 "prediction_q": np.array([p.q for _, p in predictions], float).reshape(-1, self.n_links),
                 "prediction_dq": np.array([p.dq for _, p in predictions], float).reshape(-1, self.n_links),
-                **_estimator_record(self._controller.get_state() if self._controller is not None
-                                    else self._estimator_state)}
+                **self._estimator_records()}
+
+    def _estimator_records(self) -> dict:
+        state = self._controller.get_state() if self._controller is not None else self._estimator_state
+        return {ESTIMATOR_PREFIX + name: value for name, value in state_record(state).items()}
 
     def _restore(self, values):
         times = [values["time"], values["t0"], values["last_step"]]
@@ -311,76 +321,17 @@ class RobustController(glue.FlexarmSlave):
                 or pq.size != stamps.size * n or pdq.size != stamps.size * n:
             raise ValueError(f"{stamps.size} prediction times with {pq.size} / {pdq.size} joint values "
                              f"({n} links)")
+        estimator = state_from_record({name[len(ESTIMATOR_PREFIX):]: value for name, value in values.items()
+                                       if name.startswith(ESTIMATOR_PREFIX)}, n, self.parameters["payload_estimation"])
         if self._mode != glue.INSTANTIATED and self._reference is None and not self._load_trajectory():
             raise ValueError(self._init_error)
         self._time, self._t0 = float(times[0][0]), float(times[1][0])
         self._last_step = None if math.isnan(times[2][0]) else float(times[2][0])
         self._stamp_set = bool(stamp_set[0])
         self._tau_read, self._held_tau = (None if t is None else t.copy() for t in torques)
-        estimator = _estimator_state(values, n)
         if stamps.size:
             self._delay_compensator().restore(list(zip(stamps.tolist(), zip(pq.reshape(-1, n), pdq.reshape(-1, n)))))
         elif self._compensator is not None:
             self._compensator.restore(())
         self._estimator_state = estimator
 
-
-_ESTIMATOR_SCALARS = ("estimate", "prior", "sum_py", "sum_pp")
-_ESTIMATOR_LAST = ("q", "dq", "tau", "ahead")
-
-
-def _estimator_record(state) -> dict:
-    """The payload estimator's state (``PayloadController.get_state``, or None before the controller exists) as
-    named plain arrays for the FMU state format."""
-    record = {f"estimator.{k}": None for k in (*_ESTIMATOR_SCALARS, "y_f", "phi_f", "last_t",
-                                              *(f"last_{k}" for k in _ESTIMATOR_LAST))}
-    if state is None:
-        return record
-    for key in _ESTIMATOR_SCALARS:
-        if key in state:
-            record[f"estimator.{key}"] = np.array([float(state[key])])
-    for key in ("y_f", "phi_f"):
-        if key in state:
-            record[f"estimator.{key}"] = np.asarray(state[key], float)
-    if state.get("last") is not None:
-        t, *arrays = state["last"]
-        record["estimator.last_t"] = np.array([float(t)])
-        record.update({f"estimator.last_{k}": np.asarray(a, float) for k, a in zip(_ESTIMATOR_LAST, arrays)})
-    return record
-
-
-def _estimator_state(values: dict, n_links: int):
-    """``_estimator_record``'s inverse, every value checked (ValueError: the state does not fit)."""
-    def number(key):
-        v = values.get(f"estimator.{key}")
-        if v is None:
-            return None
-        if not (isinstance(v, np.ndarray) and v.dtype.kind == "f" and v.shape == (1,) and np.isfinite(v).all()):
-            raise ValueError(f"estimator.{key} = {v!r} is not one finite number")
-        return float(v[0])
-
-    def vector(key, size=None):
-        v = values.get(f"estimator.{key}")
-        if v is None:
-            return None
-        if not (isinstance(v, np.ndarray) and v.dtype.kind == "f" and v.ndim == 1 and (size is None or v.size == size)):
-            raise ValueError(f"estimator.{key} is not {size or 'a vector of'} numbers")
-        return v.copy()
-
-    scalars = {key: number(key) for key in _ESTIMATOR_SCALARS}
-    if scalars["estimate"] is None:
-        return None
-    state = {"estimate": scalars["estimate"]}
-    if scalars["prior"] is None:  # saved without estimation
-        return state
-    if None in scalars.values():
-        raise ValueError("the payload estimator's state is incomplete")
-    state.update(scalars, y_f=vector("y_f", n_links), phi_f=vector("phi_f", n_links))
-    if state["y_f"] is None or state["phi_f"] is None:
-        raise ValueError("the payload estimator's filtered signals are missing")
-    t = number("last_t")
-    last = [vector("last_q", n_links), vector("last_dq", n_links), vector("last_tau", n_links), vector("last_ahead")]
-    state["last"] = None if t is None else (t, *last)
-    if t is not None and any(a is None for a in last):
-        raise ValueError("the payload estimator's last evidence is incomplete")
-    return state

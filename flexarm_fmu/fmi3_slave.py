@@ -1,7 +1,7 @@
 """The flexarm slaves as FMI 3.0 co-simulation slaves (pythonfmu3), without a second copy of them.
 
 :func:`adapter` returns a ``pythonfmu3.Fmi3Slave`` subclass that holds an instance of the FMI 2.0 slave class
-(``glue.FlexarmSlave`` subclass: plant or controller, unchanged) and forwards every call to it: the same
+(a ``glue.FlexarmSlave``: plant or controller) and forwards every call to its public methods: the same
 variables in the same order (so the same value references), Float64/Int32/Boolean/String for
 Real/Integer/Boolean/String, every array element a scalar variable as in FMI 2.0 (``q[1]``, ``q[2]``, ...),
 plus the independent variable ``time`` that FMI 3.0 requires (pythonfmu3 0.3.4 writes none), registered
@@ -43,8 +43,9 @@ def adapter(resources: str, config: dict) -> type:
             self.default_experiment = DefaultExperiment(start_time=build["start_time"], stop_time=build["stop_time"],
                                                         step_size=build["step_size"])
             self.time = float(build["start_time"])
-            for vr in sorted(self.slave._variables):
-                v = self.slave._variables[vr]
+            variables = self.slave.interface_variables()
+            for vr in sorted(variables):
+                v = variables[vr]
                 variable = _TYPES[v.signal.type](v.name, causality=Fmi3Causality[v.signal.causality],
                                                  variability=Fmi3Variability[v.signal.variability],
                                                  description=v.description, getter=lambda: None)
@@ -59,13 +60,12 @@ def adapter(resources: str, config: dict) -> type:
 
         def _Fmi3SlaveBase__apply_start_value(self, var):  # overrides the name-mangled private method
             # pythonfmu3 reads start values through get_float64 & co. while the FMU is instantiated, where the
-            # FMI call sequence refuses them (the slave's guarded getters give NaN there): read the FMI 2.0
-            # slave's value directly, as the FMI 2.0 build does
+            # FMI call sequence refuses them (the slave's guarded getters give NaN there): the FMI 2.0 slave's
+            # start value, as in the FMI 2.0 model description
             if var.value_reference == self.time_vr:
                 var.start = self.time
                 return
-            kind = self.slave._variables[var.value_reference].signal.type
-            var.start = self.slave._get(f"fmi2Get{kind}", [var.value_reference], kind)[0]
+            var.start = self.slave.start_value(var.value_reference)
 
         def _log_from_slave(self, msg, status=Fmi3Status.ok, category=None, debug=False):
             status = Fmi3Status(int(status))
@@ -126,24 +126,24 @@ def adapter(resources: str, config: dict) -> type:
 
         # ------------------------------------------------------------------------ state
         def _get_fmu_state(self):
-            state = self.slave._get_fmu_state()  # a state_format.SavedState (None if refused, logged)
+            state = self.slave.get_fmu_state()  # a state_format.SavedState (None if refused, logged)
             if state is not None:
                 state.values["fmi3/time"] = np.array([self.time])  # beside the slave's own records
             return state
 
         def _set_fmu_state(self, state):
             saved = getattr(state, "values", {}).get("fmi3/time")
-            restored = self.slave._set_fmu_state(state)  # checks everything else; changes nothing if refused
+            restored = self.slave.set_fmu_state(state)  # checks everything else; changes nothing if refused
             if restored is True and isinstance(saved, np.ndarray) and saved.shape == (1,) and np.isfinite(saved[0]):
                 self.time = float(saved[0])
             return restored
 
         @staticmethod
         def _fmu_state_to_bytes(state):
-            return inner_class._fmu_state_to_bytes(state)
+            return inner_class.serialize_fmu_state(state)
 
         @staticmethod
         def _fmu_state_from_bytes(data):
-            return inner_class._fmu_state_from_bytes(data)
+            return inner_class.deserialize_fmu_state(data)
 
     return Fmi3Adapter

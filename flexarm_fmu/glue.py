@@ -24,19 +24,22 @@ initialisation leaves the instance in ``error`` (fmi2Reset, fmi2SetFMUstate or f
 Fixed parameters can be set before fmi2ExitInitializationMode only, tunable ones also in step mode (they
 take effect from the next output read or step).
 
-The slave provides ``ROLE``, ``OUTPUTS``, ``initial_parameters(build)``, ``initial_inputs(build)``,
-``_output_array()``, ``_inputs_changed()``, ``_parameters_changed()``, ``REJECTED_CONSEQUENCE``, the hooks
-``_setup``, ``_enter_initialisation``, ``_exit_initialisation``, ``_step`` (each returning True or the
-Reporter's False), ``_fmu_time()``, ``_save()`` and ``_restore(values)`` (the slave's part of the FMU state).
+What a concrete slave provides is declared on :class:`FlexarmSlave`: the class attributes ``ROLE``,
+``OUTPUTS`` and ``REJECTED_CONSEQUENCE`` (checked when the subclass is defined) and the abstract hook methods
+(a slave missing one cannot be instantiated). The FMI 3.0 adapter (``fmi3_slave``) reaches the slave through
+its public methods only: the FMI calls, ``interface_variables``, ``start_value`` and the FMU state functions.
 """
 
 from __future__ import annotations
 
+import abc
 import functools
 import math
 import os
 import re
+import types
 import weakref
+from collections.abc import Mapping
 
 import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability
@@ -75,7 +78,7 @@ MAX_COMMUNICATION_STEP = 10.0
 # clearLogBuffer never releases the PyObject_GetAttr results): each new string object logged stays allocated
 # for the life of the process. Repeated messages (an instance's start-up lines, the same refusal) are
 # therefore logged as one shared string object each, which costs a reference count instead of memory; the
-# table is bounded so that varying texts cannot grow it without limit (beyond it they leak as before).
+# table is bounded so that varying texts cannot grow it without limit (beyond it they leak).
 _MESSAGES: dict[str, str] = {}
 _MAX_MESSAGES = 4096
 _CATEGORIES = {status: (f"logStatus{status.name.capitalize()}" if f"logStatus{status.name.capitalize()}" in
@@ -187,16 +190,77 @@ def _model_guid(resources: str) -> str:
 
 
 class FlexarmSlave(Fmi2Slave):
-    """What both flexarm slaves share (see the module docstring)."""
+    """What both flexarm slaves share (see the module docstring); a subclass sets the class attributes below and
+    implements the abstract hooks."""
 
     author = "flexarm-fmu"
-    ROLE = ""  # the component in interface.COMPONENTS
-    OUTPUTS = None  # the library component's outputs (a NamedTuple): its fields are the Real output signals
-    REJECTED_CONSEQUENCE = ""
+    ROLE: str  # the component in interface.COMPONENTS
+    OUTPUTS: type  # the library component's outputs (a NamedTuple): its fields are the Real output signals
+    REJECTED_CONSEQUENCE: str  # what a refused parameter value entails, appended to the refusal
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
+        role = getattr(cls, "ROLE", None)
+        if role not in interface.COMPONENTS:
+            raise TypeError(f"{cls.__name__}.ROLE = {role!r} is not one of {tuple(interface.COMPONENTS)}")
+        if not (isinstance(getattr(cls, "REJECTED_CONSEQUENCE", None), str) and cls.REJECTED_CONSEQUENCE):
+            raise TypeError(f"{cls.__name__}.REJECTED_CONSEQUENCE must say what a refused parameter value entails")
+        outputs = tuple(s.name for s in interface.COMPONENTS[role].signals
+                        if s.causality == "output" and s.type == "Real")
+        if getattr(getattr(cls, "OUTPUTS", None), "_fields", None) != outputs:
+            raise TypeError(f"{cls.__name__}.OUTPUTS must be a NamedTuple with the {role}'s Real output signals "
+                            f"{outputs} of the interface table as fields, not {getattr(cls, 'OUTPUTS', None)!r}")
         cls._live = weakref.WeakSet()  # the class's instances (their GUIDs: which saved states are foreign)
+
+    # ---------------------------------------------------------------------------------------- hooks
+    @staticmethod
+    @abc.abstractmethod
+    def initial_parameters(build: dict) -> dict:
+        """The parameters' start values {signal name: value, a list for per-joint signals} from ``build.json``."""
+
+    @abc.abstractmethod
+    def initial_inputs(self, build: dict):
+        """The start values of the Real inputs, in the order of their slots."""
+
+    @abc.abstractmethod
+    def _output_array(self) -> np.ndarray:
+        """The Real outputs at the current time and inputs, in the order of their slots (see ``pack``)."""
+
+    @abc.abstractmethod
+    def _inputs_changed(self) -> None:
+        """Called after inputs were set (values in ``_inputs``), before the next output read or step."""
+
+    @abc.abstractmethod
+    def _parameters_changed(self) -> None:
+        """Called after a parameter was set or refused, and after an FMU state restored the parameters."""
+
+    @abc.abstractmethod
+    def _setup(self, start_time: float, stop_time, tolerance) -> bool:
+        """fmi2SetupExperiment with a finite start time: True, or the Reporter's False."""
+
+    @abc.abstractmethod
+    def _enter_initialisation(self) -> bool:
+        """fmi2EnterInitializationMode: True, or the Reporter's False (the instance is then in error mode)."""
+
+    @abc.abstractmethod
+    def _exit_initialisation(self) -> bool:
+        """fmi2ExitInitializationMode: True, or the Reporter's False (the instance is then in error mode)."""
+
+    @abc.abstractmethod
+    def _fmu_time(self) -> float:
+        """The FMU's own time (s): where the next doStep must start."""
+
+    @abc.abstractmethod
+    def _step(self, current_time: float, step_size: float) -> bool:
+        """fmi2DoStep from the FMU's time over a checked step: True, or the Reporter's False."""
+
+    @abc.abstractmethod
+    def _save(self) -> dict:
+        """The slave's part of the FMU state: {name: float/int/bool ndarray, str or None} (``state_format``)."""
+
+    @abc.abstractmethod
+    def _restore(self, values: dict) -> None:
+        """Restore what ``_save`` saved; ``values`` come from a host: check them, ValueError if they do not fit."""
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -222,10 +286,6 @@ class FlexarmSlave(Fmi2Slave):
                                       getter=_through_get_set, setter=_through_get_set)
             self.register_variable(variable)
             self._variables[variable.value_reference] = v
-        outputs = tuple(s.name for s in component.signals if s.causality == "output" and s.type == "Real")
-        if self.OUTPUTS._fields != outputs:
-            raise TypeError(f"{self.OUTPUTS.__name__} fields {self.OUTPUTS._fields} are not the {self.ROLE}'s "
-                            f"Real output signals {outputs} of the interface table")
         self._real_slots = {kind: {vr: v.slot for vr, v in self._variables.items()
                                    if v.signal.causality == kind and v.signal.type == "Real"}
                             for kind in ("input", "output")}
@@ -243,6 +303,17 @@ class FlexarmSlave(Fmi2Slave):
             return super().to_xml(model_options or {})
         finally:
             self._mode = mode
+
+    # ---------------------------------------------------------------------------------------- for adapters
+    def interface_variables(self) -> Mapping[int, interface.Variable]:
+        """{value reference: interface variable} of every registered variable (read-only)."""
+        return types.MappingProxyType(self._variables)
+
+    def start_value(self, vr: int):
+        """The value of variable ``vr`` as a model description's start value: read in any mode, where FMI's
+        getters are refused before initialisation."""
+        kind = self._variables[vr].signal.type
+        return self._get(f"fmi2Get{kind}", [vr], kind)[0]
 
     # ---------------------------------------------------------------------------------------- layout
     def input_view(self, signal: str) -> np.ndarray:
@@ -438,7 +509,8 @@ class FlexarmSlave(Fmi2Slave):
 
     # ---------------------------------------------------------------------------------------- state
     @fmi_call("fmi2GetFMUstate", lambda self: None)
-    def _get_fmu_state(self):
+    def get_fmu_state(self):
+        """The FMU state (a ``state_format.SavedState``), None if refused (logged)."""
         values = {"mode": self._mode, "inputs": self._inputs.copy()}
         for signal in interface.COMPONENTS[self.ROLE].signals:
             if signal.causality == "parameter":
@@ -448,8 +520,9 @@ class FlexarmSlave(Fmi2Slave):
         return state_format.SavedState(self.ROLE, self.guid, values)
 
     @fmi_call("fmi2SetFMUstate")
-    def _set_fmu_state(self, state):
-        """Restore ``state`` (every value checked first; a state that does not fit changes nothing)."""
+    def set_fmu_state(self, state):
+        """Restore ``state``: True, or False if refused (logged; every value is checked first and a state that
+        does not fit changes nothing)."""
         if not isinstance(state, state_format.SavedState):
             return self.rep.error(f"fmi2SetFMUstate: {type(state).__name__} is not an FMU state of this FMU")
         if state.problem:
@@ -462,7 +535,7 @@ class FlexarmSlave(Fmi2Slave):
             restored = self._decoded(values)
         except (KeyError, ValueError, TypeError) as exc:
             return self.rep.error(f"fmi2SetFMUstate: the state does not fit this FMU: {exc}")
-        before = self._get_fmu_state()
+        before = self.get_fmu_state()
         try:
             self._mode, self.parameters, self._rejected = restored
             self._inputs[:] = values.pop("inputs")
@@ -471,7 +544,7 @@ class FlexarmSlave(Fmi2Slave):
             prefix = f"{self.ROLE}/"
             self._restore({name[len(prefix):]: value for name, value in values.items() if name.startswith(prefix)})
         except Exception as exc:
-            self._set_fmu_state(before)
+            self.set_fmu_state(before)
             return self.rep.error(f"fmi2SetFMUstate: the state was not restored ({type(exc).__name__}: {exc}); "
                                   "the FMU is as before the call")
         return True
@@ -496,14 +569,17 @@ class FlexarmSlave(Fmi2Slave):
         return mode, parameters, rejected
 
     @staticmethod
-    def _fmu_state_to_bytes(state):
+    def serialize_fmu_state(state) -> bytes:
+        """The bytes of ``state`` (``state_format``), b"" if it cannot be encoded."""
         try:
             return state_format.encode(state)
         except Exception:  # pythonfmu calls this on the class (no instance to log to); the shim checks handles
             return b""
 
     @classmethod
-    def _fmu_state_from_bytes(cls, data):
+    def deserialize_fmu_state(cls, data):
+        """The state in bytes from a host; a refused one carries the reason in ``problem`` (set_fmu_state
+        refuses it)."""
         try:
             state = state_format.decode(data, cls.ROLE)
         except Exception as exc:
@@ -513,6 +589,10 @@ class FlexarmSlave(Fmi2Slave):
             state.problem = (f"saved by the {cls.ROLE} FMU with GUID {state.guid}, not by this one "
                              f"({', '.join(sorted(guids))})")
         return state
+
+    # pythonfmu's C++ calls the FMU state functions by these names
+    _get_fmu_state, _set_fmu_state = get_fmu_state, set_fmu_state
+    _fmu_state_to_bytes, _fmu_state_from_bytes = serialize_fmu_state, deserialize_fmu_state
 
 
 def _through_get_set(*_):

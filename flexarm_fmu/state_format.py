@@ -19,7 +19,7 @@ Layout, all little-endian (format version 1)::
 
 A decoded :class:`SavedState` holds the role, the GUID and the records as {name: value}; ``problem`` says why
 bytes were refused (then ``values`` is empty). What the names are and which kinds and sizes they must have is
-the slave's business (it checks them before it changes anything, ``glue.FlexarmSlave._set_fmu_state``).
+the slave's business (it checks them before it changes anything, ``glue.FlexarmSlave.set_fmu_state``).
 """
 
 from __future__ import annotations

@@ -164,7 +164,7 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         if fmi == 3:
             imported = _imported_by(staged, cache_dir) if portable else None
             files += fmi3_fmus.prepare(staging, staged, dirs, cache_dir)
-            files = [f for f in files if f.exists()]  # the FMI 2.0 package directory was renamed
+            files = [f for f in files if f.exists()]  # prepare moved the FMU package to its FMI 3.0 name
             with _importing_from(staging, staged):
                 built = fmi3_fmus.package(role, staging, staged, files, Path(tmp), out_dir, n_links, built_from, shim,
                                      imported, cache_dir)

@@ -29,8 +29,8 @@ def compile_shim(out: Path, fmi: int = 2, portable: bool = False) -> Path | None
     libpython, home = ("", "") if portable else (Path(libdir) / ldlib, sys.base_prefix)
     cmd = [gcc, "-shared", "-fPIC", "-O2", "-o", str(out), str(SHIM_SOURCES / SOURCES[fmi]),
            f'-DLIBPYTHON_PATH="{libpython}"', f'-DLIBPYTHON_SONAME="{ldlib}"',
-           f'-DPYTHONHOME_DEFAULT="{home}"', f'-DBUILD_PYTHON="{sys.version_info[0]}.{sys.version_info[1]}"', "-ldl", "-Wl,-z,nodelete",
-           f"-I{FMI_HEADERS}"]
+           f'-DPYTHONHOME_DEFAULT="{home}"', f'-DBUILD_PYTHON="{sys.version_info[0]}.{sys.version_info[1]}"',
+           "-ldl", "-Wl,-z,nodelete", f"-I{FMI_HEADERS}"]
     subprocess.run(cmd, check=True, capture_output=True)
     return out
 

@@ -2,9 +2,9 @@
 
 The cache file is ``<cache>/trajectory-<key>.npz``, key = SHA-256 of the nominal arm's, the circle's and the
 stage-1 settings' parameters and of the library modules stage 1 runs (``flexarm.inversion`` and what it imports:
-an edited integrator or model must not reuse a trajectory the old code computed), rewritten as a reproducible zip (``np.savez`` stamps the current time) so that the FMU built
-from it is byte-identical on every build. The payload family (``payload_family``) caches each member so, and the
-family file under the key of its members' keys.
+an edited integrator or model must not reuse a trajectory other sources computed), rewritten as a reproducible zip
+(``np.savez`` stamps the current time) so that the FMU built from it is byte-identical on every build. The payload
+family (``payload_family``) caches each member so, and the family file under the key of its members' keys.
 """
 
 from __future__ import annotations
