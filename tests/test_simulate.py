@@ -14,7 +14,7 @@ from flexarm.control_law import ControllerSettings
 from flexarm.integrator import IntegratorSettings, initial_state, simulate_open_loop
 from flexarm.model import all_terms, build_model, tip_position
 from flexarm.metrics import tracking_metrics
-from flexarm.params import ArmParameters
+from flexarm.params import PAPER_ARM, ArmParameters
 from flexarm.reference import CircleTrajectory
 from flexarm.simulate import ClosedLoopError, run_variant, simulate_closed_loop
 
@@ -194,3 +194,30 @@ def test_record_every_subsamples_the_same_run(trajectory):
     np.testing.assert_array_equal(thin.tau, full.tau[kept])
     with pytest.raises(ValueError, match="record_every"):
         simulate_closed_loop(RIGID, RIGID, trajectory, ControllerSettings(), t_end=0.5, record_every=0)
+
+
+def test_the_wall_clock_limit_starts_after_the_first_step(monkeypatch, paper_trajectory):
+    """A first step as slow as a cold numba compile does not count against the limit, which is measured on the
+    machine at run time (what made the first demo on a busy machine fail at a fixed 115 s); a budget of no
+    evaluations per step stops the run at once."""
+    import time
+
+    import flexarm.simulate as simulate
+    from flexarm.plant import ArmPlant
+
+    step, slept = ArmPlant.step, []
+
+    def slow_first_step(self, tau, h):
+        if not slept:
+            slept.append(time.sleep(2.0))  # beyond the whole 200-step run's limit counted from the start
+        step(self, tau, h)
+
+    monkeypatch.setattr(ArmPlant, "step", slow_first_step)
+    monkeypatch.setattr(simulate, "WALL_LIMIT_S", 0.5)
+    t_end = paper_trajectory.t_start + 0.2
+    result = simulate.simulate_closed_loop(PAPER_ARM, None, paper_trajectory, t_end=t_end)
+    assert slept and result.wall_s > 2.0 and result.times[-1] == pytest.approx(t_end)
+    monkeypatch.setattr(simulate, "EVALUATIONS_PER_STEP", 0)
+    monkeypatch.setattr(simulate, "WALL_LIMIT_S", 0.0)
+    with pytest.raises(simulate.ClosedLoopError, match="wall-clock limit"):
+        simulate.simulate_closed_loop(PAPER_ARM, None, paper_trajectory, t_end=t_end)
