@@ -1,0 +1,221 @@
+"""The build itself: ``build_fmus`` (the plant and controller FMUs, FMI 2.0 or 3.0) and ``build_all`` (everything
+``flexarm build`` writes), each step a module of this package (see its docstring)."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import shutil
+import site
+import sys
+import tempfile
+import time
+from importlib.metadata import version
+from pathlib import Path
+
+# imported with the package (see harness/fmu_build/__init__.py)
+from pythonfmu.builder import FmuBuilder
+
+from flexarm.params import PAPER_ARM, ArmParameters
+from flexarm.reference import CircleTrajectory
+from flexarm.trajectory import load_trajectory
+from flexarm_fmu.interface import COMPONENTS, ROLES
+
+from . import fmi3_fmus, numba_cache
+from .archive import content_guid, read_zip, write_zip
+from .documentation import documentation
+from .model_description import PLACEHOLDER_GUID, complete
+from .portable import make_portable
+from .shim import install_shim
+from .sources import LIBRARY, library_version, package_dirs
+from .staging import stage
+from .trajectories import DEFAULT_PAYLOADS, payload_family, stage1_trajectory
+
+log = logging.getLogger(__name__)
+
+STEP_SIZE = 1e-3  # s: the FMUs' DefaultExperiment step, the communication step the controller is designed for
+# The plant FMU's default link kinematics: with foreshortening, so that a plant meant to test the controller does
+# not share the linear model's error on fast motions. Stage 1 inverts the same geometry by default, so the default
+# build tracks at the model-match level; the paper's linear model is ``geometry="linear"`` for either.
+PLANT_GEOMETRY = "quadratic"
+# binaries/<platform> an FMU ships: those a test runs (fmpy, libcosim, the C host on Linux x86-64). pythonfmu
+# also writes win64, without the libpython shim and run by no test here, so it is left out.
+PLATFORMS = ("linux64",)
+
+
+def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTrajectory | None = None, *,
+               trajectory=None, plant_arm: ArmParameters | None = None, cache_dir=None, library_dir=None,
+               which=ROLES, shim: bool = True, settings=None, fmi: int = 2,
+               payloads=DEFAULT_PAYLOADS, portable: bool = False) -> dict:
+    """Build FlexArmPlant.fmu and RobustController.fmu into ``out_dir``.
+
+    The controller bakes in the stage-1 trajectory of ``nominal`` (default ``PAPER_ARM`` without payload, with
+    the plant's default geometry ``PLANT_GEOMETRY``)
+    along ``circle`` (default ``CircleTrajectory()``), or the trajectory file ``trajectory`` (its arm is then
+    the nominal model). ``plant_arm``: the plant FMU's default parameters (default: the nominal arm with the
+    plant's default geometry, ``PLANT_GEOMETRY``); it starts at rest at the trajectory's first joint angles. ``cache_dir`` (default ``out_dir/cache``) keeps
+    the trajectory and the compiled kernels between builds; ``library_dir``: the flexarm sources to vendor
+    (default: the installed package); ``settings``: the stage-1 ``InversionSettings`` (default ones);
+    ``fmi``: 2, or 3 for the FMI 3.0 versions (``harness.fmu_build.fmi3_fmus``; they reuse the kernels an FMI 2.0 build
+    of the same sources compiled into ``cache_dir``);
+    ``payloads`` (kg): the payload family the controller schedules its feedforward on (``flexarm.payload``),
+    stage 1 solved for each (none beyond the trajectory's own with a given trajectory file); ``portable``: each
+    FMU carries the Python it runs on and runs it out of the host's process (``harness.fmu_build.portable``).
+
+    Returns {"plant": {...}, "controller": {...}, "trajectory": path, "seconds": s}, each FMU's entry with
+    path, guid, package (the vendored library's name), seconds and warm_seconds (numba)."""
+    start = time.perf_counter()
+    out_dir = Path(out_dir)
+    cache_dir = Path(cache_dir) if cache_dir else out_dir / "cache"
+    family = None
+    if trajectory is None:
+        nominal = nominal or PAPER_ARM.replace(payload_mass=0.0, geometry=PLANT_GEOMETRY)
+        trajectory = stage1_trajectory(nominal, circle or CircleTrajectory(), cache_dir, settings)
+        if set(map(float, payloads)) - {float(nominal.payload_mass)}:
+            family = payload_family(nominal, circle or CircleTrajectory(), cache_dir, payloads, settings)
+    elif nominal is not None or circle is not None:
+        raise ValueError("give either a trajectory file or the arm and circle to compute one, not both")
+    trajectory = Path(trajectory)
+    loaded = load_trajectory(trajectory)
+    nominal = loaded.arm
+    plant_arm = plant_arm or nominal.replace(geometry=PLANT_GEOMETRY)
+    if plant_arm.n_elements < 1:
+        raise ValueError(f"the plant FMU needs n_elements >= 1 (the plant arm has {plant_arm.n_elements})")
+    if plant_arm.n_links != nominal.n_links:
+        raise ValueError(f"the plant arm has {plant_arm.n_links} links, the trajectory's {nominal.n_links}")
+    dirs = package_dirs(library_dir)
+    config = {"start_time": loaded.t_start, "stop_time": loaded.t_end, "step_size": STEP_SIZE,
+              "q0": [float(v) for v in loaded.q_rd[0]], "duration_s": loaded.metadata["duration_s"],
+              "flexarm_version": library_version(dirs[LIBRARY]), "arm": plant_arm.to_dict()}
+    extra = {"plant": {}, "controller": {"nominal_arm": nominal.to_dict(), "trajectory": "trajectory.npz",
+                                         "payload_family": "payload_family.npz" if family else None}}
+    result = {"trajectory": trajectory, "payload_family": family}
+    for role in which:
+        result[role] = _build_one(role, out_dir, {**config, **extra[role]}, dirs, cache_dir,
+                                  (trajectory, family) if role == "controller" else None, shim, fmi, portable)
+    result["seconds"] = time.perf_counter() - start
+    return result
+
+
+def build_all(out_dir, nominal: ArmParameters | None = None, circle: CircleTrajectory | None = None, *,
+              trajectory=None, plant_arm: ArmParameters | None = None, cache_dir=None, settings=None,
+              payloads=DEFAULT_PAYLOADS, portable: bool = False) -> dict:
+    """What ``flexarm build`` writes into ``out_dir``: both FMUs (``build_fmus``, same arguments), their FMI 3.0
+    versions in ``out_dir/fmi3``, the SSP ``FlexArmLoop.ssp`` and ``FlexArmLoop.fmu``, all of one build.
+
+    Returns {"fmi2": build_fmus' result, "fmi3": the same for FMI 3.0, "ssp": path, "loop": path, "seconds"}."""
+    from ..ssp import write_ssp
+    from .loop_fmu import build_loop_fmu
+
+    start = time.perf_counter()
+    out_dir = Path(out_dir)
+    cache_dir = Path(cache_dir) if cache_dir else out_dir / "cache"
+    common = dict(trajectory=trajectory, plant_arm=plant_arm, cache_dir=cache_dir, portable=portable)
+    if trajectory is None:
+        common.update(nominal=nominal, circle=circle, settings=settings, payloads=payloads)
+    # the FMI 3.0 build after the FMI 2.0 one: it reuses its compiled kernels and trajectories from the cache
+    fmi2 = build_fmus(out_dir, **common)
+    fmi3 = build_fmus(out_dir / "fmi3", **common, fmi=3)
+    log.info("SSP and FlexArmLoop.fmu")
+    ssp = write_ssp(fmi2["plant"]["path"], fmi2["controller"]["path"], out_dir / "FlexArmLoop.ssp")
+    n_links = len(load_trajectory(fmi2["trajectory"]).arm.lengths)
+    loop = build_loop_fmu(out_dir, fmi2["plant"]["path"], fmi2["controller"]["path"], n_links, STEP_SIZE, PLATFORMS)
+    return {"fmi2": fmi2, "fmi3": fmi3, "ssp": Path(ssp), "loop": Path(loop), "seconds": time.perf_counter() - start}
+
+
+def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Path, trajectories: tuple | None,
+               shim: bool, fmi: int = 2, portable: bool = False) -> dict:
+    start = time.perf_counter()
+    n_links = len(config["arm"]["lengths"])
+    log.info("FMU: %s (FMI %d.0%s)", COMPONENTS[role].fmu_name, fmi, ", portable" if portable else "")
+    with tempfile.TemporaryDirectory(prefix=f"flexarm_fmu_{role}_") as tmp:
+        staging = Path(tmp) / "resources"
+        staging.mkdir()
+        staged = stage(role, staging, dirs, config)
+        files = list(staged["files"])
+        if trajectories is not None:
+            trajectory, family = trajectories
+            files.append(Path(shutil.copyfile(trajectory, staging / config["trajectory"])))
+            if family is not None:
+                files.append(Path(shutil.copyfile(family, staging / config["payload_family"])))
+        files += _host_requirements(staging, portable)
+        built_from = (f"Built from flexarm {config['flexarm_version']}, vendored as {staged['library']}; "
+                      f"trajectory window [{config['start_time']}, {config['stop_time']}] s, "
+                      f"{n_links} links, n_elements = {config['arm']['n_elements']}.")
+        if fmi == 3:
+            imported = _imported_by(staged, cache_dir) if portable else None
+            files += fmi3_fmus.prepare(staging, staged, dirs, cache_dir)
+            files = [f for f in files if f.exists()]  # prepare moved the FMU package to its FMI 3.0 name
+            with _importing_from(staging, staged):
+                built = fmi3_fmus.package(role, staging, staged, files, Path(tmp), out_dir, n_links, built_from, shim,
+                                     imported, cache_dir)
+            return {**built, "seconds": time.perf_counter() - start, "warm_seconds": 0.0}
+        modules_file = _imported_file(staged, cache_dir)
+        warm_seconds = numba_cache.warm(staging, staged, cache_dir, modules_file)
+        with _importing_from(staging, staged):
+            fmu = FmuBuilder.build_FMU(staged["script"], dest=Path(tmp) / "out", project_files=files,
+                                       canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+        entries = read_zip(fmu)
+        identifier = COMPONENTS[role].model_identifier
+        md = complete(entries["modelDescription.xml"], role, n_links)
+        shimmed = (shim or portable) and install_shim(entries, identifier, "linux64", 2, Path(tmp), portable)
+        if portable:
+            make_portable(entries, identifier, json.loads(modules_file.read_text()), cache_dir, Path(tmp))
+        entries["documentation/index.html"] = documentation(md, role, n_links, built_from, shimmed, portable)
+        for f in numba_cache.compiled(staging, staged):
+            entries[f"resources/{staged['library']}/__pycache__/{f.name}"] = f.read_bytes()
+        for name in [n for n in entries if n.startswith("binaries/") and n.split("/")[1] not in PLATFORMS]:
+            del entries[name]
+        # the numba caches are derived data (LLVM output is not byte-stable): left out of the GUID
+        entries["modelDescription.xml"] = md
+        guid = content_guid(entries, ignore=lambda name: "/__pycache__/" in name)
+        entries["modelDescription.xml"] = md.replace(PLACEHOLDER_GUID.encode(), guid.encode())
+        out_dir.mkdir(parents=True, exist_ok=True)
+        target = out_dir / COMPONENTS[role].fmu_name
+        write_zip(target, entries)
+    return {"path": target, "guid": guid, "package": staged["library"], "seconds": time.perf_counter() - start,
+            "warm_seconds": warm_seconds}
+
+
+def _imported_file(staged: dict, cache_dir: Path) -> Path:
+    """Where the warm-up of an FMI 2.0 build records the files the slave imported (the FMI 3.0 build of the same
+    sources, which runs no warm-up, carries the same bundle)."""
+    return Path(cache_dir) / "numba" / f"{staged['library']}.imported.json"
+
+
+def _imported_by(staged: dict, cache_dir: Path) -> list[str]:
+    path = _imported_file(staged, cache_dir)
+    if not path.is_file():
+        raise ValueError(f"a portable FMI 3.0 build needs the FMI 2.0 build of the same sources first ({path} "
+                         "is missing)")
+    return json.loads(path.read_text())
+
+
+def _host_requirements(staging: Path, portable: bool = False) -> list[Path]:
+    """What a host needs besides the FMU: the runtime packages and (lean FMUs) where the building interpreter had
+    them."""
+    requirements = staging / "requirements.txt"
+    carried = "carried in resources/runtime/python" if portable else "pythonfmu is bundled in resources/"
+    requirements.write_text(f"# runtime requirements of the vendored flexarm ({carried})\n"
+                            + "".join(f"{p}=={version(p)}\n" for p in ("numpy", "scipy", "numba")))
+    if portable:
+        return [requirements]
+    site_dirs = staging / "site_dirs.txt"
+    site_dirs.write_text(f"{sys.version_info[0]}.{sys.version_info[1]}\n" + "\n".join(site.getsitepackages()) + "\n")
+    return [requirements, site_dirs]
+
+
+@contextlib.contextmanager
+def _importing_from(staging: Path, staged: dict):
+    """pythonfmu's builder imports the staged entry module in this process: afterwards, forget the staged
+    modules and the staging directory again."""
+    try:
+        yield
+    finally:
+        while str(staging) in sys.path:
+            sys.path.remove(str(staging))
+        for name in list(sys.modules):
+            if any(name == prefix or name.startswith(prefix + ".")
+                   for prefix in (staged["entry"], staged["library"], staged["fmu"])):
+                del sys.modules[name]
