@@ -44,7 +44,7 @@ def warm(resources: str, entry_module: str) -> float:
         jacobi = k == 3
         if jacobi:
             values = slave.get_real(outputs)
-        slave.set_real([vrs[v.name] for v in inputs], [_input_value(v, k, config) for v in inputs])
+        slave.set_real([vrs[v.name] for v in inputs], [_input_value(v, k, config, jacobi) for v in inputs])
         if not jacobi:
             values = slave.get_real(outputs)
         if not slave.do_step(config["start_time"] + k * h, h):
@@ -54,13 +54,17 @@ def warm(resources: str, entry_module: str) -> float:
     return time.perf_counter() - start
 
 
-def _input_value(variable, k: int, config: dict) -> float:
-    """A torque that changes every step (so the integrator's restart runs), or the measurement at rest."""
+def _input_value(variable, k: int, config: dict, jacobi: bool) -> float:
+    """A torque that changes every step (so the integrator's restart runs), or the measurement at rest, stamped
+    with the time of step k (Gauss-Seidel) or of the step before (Jacobi), as a master that connects
+    measurement_time hands it: the controller then predicts the joint state at the Jacobi step."""
     name = variable.signal.name
     if name == "tau":
         return (k + 1) * (1.0 if variable.index % 2 == 0 else -1.0)
     if name == "q":
         return config["q0"][variable.index]
+    if name == "measurement_time":
+        return config["start_time"] + (k - 1 if jacobi else k) * config["step_size"]
     return 0.0
 
 

@@ -230,3 +230,13 @@ def test_stage1_cache_is_keyed_on_the_code_that_computes_it(tmp_path, monkeypatc
     with open(copy / "integrator.py", "a") as f:
         f.write("\n# edited\n")
     assert trajectories.stage1_cache_key(*args) != installed
+
+
+def test_the_controller_ships_the_kernels_a_jacobi_master_needs(built_fmus):
+    """The build's warm-up hands the controller one-step-old measurements once (measurement_time a step behind),
+    so the prediction's integrator kernels are compiled and shipped: a Jacobi master's first step then does not
+    compile them (~30 s, which ran the first Jacobi runs of a fresh checkout past their wall-clock limits)."""
+    with zipfile.ZipFile(built_fmus["controller"]["path"]) as z:
+        cached = {name.rsplit("/", 1)[1].split(".")[0] for name in z.namelist()
+                  if "/__pycache__/" in name and name.endswith(".nbi")}
+    assert "integrator" in cached, sorted(cached)

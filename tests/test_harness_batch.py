@@ -1,6 +1,7 @@
 """Dask batch of closed-loop co-simulations: rows, metrics, failures recorded without stopping the sweep."""
 
 import csv
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -66,8 +67,8 @@ def test_cli_batch_on_an_existing_scheduler(loop_fmus, tmp_path, capsys):
     from harness.cli import main
 
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        code = main(["batch", "--payload", "0", "-1", "--scheduler", cluster.scheduler_address,
-                     "--out", str(tmp_path / "sweep.csv"), "--json"])
+        code = main(["batch", "--fmus", str(Path(loop_fmus[0]).parent), "--payload", "0", "-1", "--scheduler",
+                     cluster.scheduler_address, "--out", str(tmp_path / "sweep.csv"), "--json"])
         served = "case" in cluster.scheduler.task_prefixes  # the runs' task keys are case-<i>-<ns>
     assert code == 0 and served
     summary = json.loads(capsys.readouterr().out)

@@ -167,6 +167,14 @@ def fmus(args, fmi: int = 2) -> tuple[str, str]:
 
         log.info("no FMUs in %s/ yet: building the default ones first (as flexarm build does)", directory)
         build_all(directory)
+    from harness.closed_loop import fmu_links
+
+    for path in paths:
+        try:
+            fmu_links(path)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}; FMUs built by another version of flexarm-fmu? Rebuild them with "
+                             f"flexarm build --out {directory}") from None
     return str(paths[0]), str(paths[1])
 
 
