@@ -26,7 +26,7 @@ COMMANDS = {
     "test": [["python", "-m", "pytest", "-q", "-n", "auto", "--dist", "worksteal", "--durations=25"]],
     "bench": [["flexarm", "bench"], ["flexarm", "bench", "--stage1"], ["flexarm", "bench", "--fmu"],
               ["flexarm", "bench", "--batch", "16"]],
-    "mutants": [["python", "tests/mutants.py", "--jobs", "2", "--json", "dist/mutants.json"]],
+    "mutants": [["python", "tests/support/mutants.py", "--jobs", "2", "--json", "dist/mutants.json"]],
 }
 
 

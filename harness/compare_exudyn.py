@@ -1,5 +1,5 @@
 """The plant against Exudyn (an independent C++ flexible multibody code, a test dependency): side-by-side speed
-and accuracy, and the large-deformation validation. Exudyn's model of the arm is ``tests/exudyn_arm.py``.
+and accuracy, and the large-deformation validation. Exudyn's model of the arm is ``harness.exudyn_arm``.
 
     python -m harness.compare_exudyn [--json]
 
@@ -20,23 +20,18 @@ tau(t) = a (1, 0.4, 0.1) sin(pi t) N.m over 4 s.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import statistics
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from flexarm.integrator import advance, initial_state
 from flexarm.model import build_model, plant_modes, tip_deflections, tip_position
 from flexarm.params import ArmParameters
-
-_SPEC = importlib.util.spec_from_file_location("exudyn_arm", Path(__file__).resolve().parents[1] / "tests" / "exudyn_arm.py")
-exudyn_arm = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(exudyn_arm)
+from harness import exudyn_arm
 
 Q0 = np.array([0.3, 0.6, 0.9])
 DURATION = 4.0

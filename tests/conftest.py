@@ -4,6 +4,7 @@ The suite runs on all cores (pytest-xdist, ``tasks.py test``); the FMU builds ar
 per worker: the first worker to need them builds into a directory all workers share while the others wait on a
 file lock, then load its result (the recipe of pytest-xdist's documentation)."""
 
+import functools
 import pickle
 
 import pytest
@@ -92,6 +93,40 @@ def loop_fmus(built_fmus):
 
 
 @pytest.fixture(scope="session")
+def regression_loop(built_fmus, tmp_path_factory, worker_id):
+    """regression_loop(name): the LoopResult of the scenario ``name`` of harness.regress.SCENARIOS (fmpy master,
+    the session FMUs, the whole window, the scenario's start values), run once per test run: the regression,
+    the masters' reference and the loop FMU's compare the same runs."""
+    from harness.closed_loop import fmu_loop
+    from harness.regress import PLANT_GEOMETRY, SCENARIOS
+
+    scenarios = {s["name"]: s for s in SCENARIOS}
+
+    def run(name):
+        s = scenarios[name]
+        return _once_per_run(tmp_path_factory, worker_id, f"loop-{name}", lambda _: fmu_loop(
+            built_fmus["plant"]["path"], built_fmus["controller"]["path"], payload_kg=s["payload_kg"],
+            coupling=s["coupling"], plant_start={"geometry": s.get("geometry", PLANT_GEOMETRY)},
+            controller_start=s.get("controller", {})))
+
+    return functools.cache(run)
+
+
+@pytest.fixture(scope="session")
+def libcosim_pair(built_fmus, tmp_path_factory, worker_id):
+    """libcosim_pair(payload): harness.masters.run_libcosim_pair of the session's FMI 2.0 pair over the whole
+    window, run once per test run (the masters' test and test_fmu_host.py's libcosim test read the same run)."""
+    from harness import masters
+
+    def run(payload):
+        return _once_per_run(tmp_path_factory, worker_id, f"libcosim-{payload:g}kg".replace(".", "_"),
+                             lambda _: masters.run_libcosim_pair(built_fmus["plant"]["path"],
+                                                                 built_fmus["controller"]["path"], payload))
+
+    return functools.cache(run)
+
+
+@pytest.fixture(scope="session")
 def reference_loop():
     """flexarm.simulate.simulate_closed_loop over the first 1.5 s of the window (robust settings, 1 ms)."""
     nominal = fmuhelp.NOMINAL
@@ -113,12 +148,17 @@ PORTABLE_BUILDS = {"portable_fmus", "portable_fmi3_fmus"}
 PORTABLE_BUILD_TIMEOUT = 1200
 
 
+@pytest.hookimpl(tryfirst=True)  # the marks below must be on before -m deselects
 def pytest_collection_modifyitems(items):
     """The tests that use the shared FMU builds first (otherwise in collection order): pytest-xdist's work
     stealing gives the first worker the front of the list, so the build starts at once while the other worker
-    begins with the tests that need no FMU instead of waiting for it. Tests that may build the portable FMUs
-    get ``PORTABLE_BUILD_TIMEOUT``."""
+    begins with the tests that need no FMU instead of waiting for it. Those tests are marked ``fmu`` (whatever
+    their file says: the mutation check's subset, ``-m "not fmu and not slow"``, must not build FMUs); tests
+    that may build the portable FMUs get ``PORTABLE_BUILD_TIMEOUT``."""
     items.sort(key=lambda item: not SHARED_BUILDS & set(getattr(item, "fixturenames", ())))
     for item in items:
-        if PORTABLE_BUILDS & set(getattr(item, "fixturenames", ())):
+        fixtures = set(getattr(item, "fixturenames", ()))
+        if SHARED_BUILDS & fixtures:
+            item.add_marker(pytest.mark.fmu)
+        if PORTABLE_BUILDS & fixtures:
             item.add_marker(pytest.mark.timeout(PORTABLE_BUILD_TIMEOUT))

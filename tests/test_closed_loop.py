@@ -11,6 +11,8 @@ from flexarm.metrics import tracking_metrics
 from flexarm.params import PAPER_ARM
 from flexarm.simulate import run_variant
 
+pytestmark = pytest.mark.slow
+
 EXTRA_REST = 8.0  # s after the trajectory window: long enough to tell settling from drift
 RESULTS = json.loads((Path(__file__).resolve().parent / "data" / "results.json").read_text())
 # Committed figures (tests/data/results.json, the README's stage-2 table) against this run: the rigid rows do not

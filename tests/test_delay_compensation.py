@@ -41,10 +41,10 @@ def test_in_process_compensated_jacobi_loop_follows_gauss_seidel(trajectory, pay
     assert without > 1e-4  # what the prediction removes
 
 
-def test_fmpy_master_jacobi_meets_the_tip_target(built_fmus):
+def test_fmpy_master_jacobi_meets_the_tip_target(regression_loop):
     """Issue 14: the fmpy master's Jacobi order, paper scenario, 0 kg, whole window: tip within 10 um of its
     reference (measured 0.315 um, the Gauss-Seidel figure; 1.295 mm without the prediction)."""
-    run = fmu_loop(built_fmus["plant"]["path"], built_fmus["controller"]["path"], coupling="jacobi")
+    run = regression_loop("payload0_jacobi")
     assert run.completed, run.message
     r = run.result
     error = np.hypot(r["plant.tip_x"] - r["controller.tip_ref_x"], r["plant.tip_y"] - r["controller.tip_ref_y"])

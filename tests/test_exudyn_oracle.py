@@ -1,5 +1,5 @@
 """The arm against an independent large-deformation code: Exudyn's ANCF cable model of it
-(tests/exudyn_arm.py), first validated itself (beam frequencies, energy), then as the reference for
+(harness/exudyn_arm.py), first validated itself (beam frequencies, energy), then as the reference for
 torque-driven motions from rest at q = (0.3, 0.6, 0.9) rad, no motors, no damping, n_e = 8.
 
 Motions: tau(t) = a (1, 0.4, 0.1) sin(pi t) N.m for 4 s, a chosen for peak link-1 tip deflections of 5 %
@@ -18,12 +18,11 @@ import pytest
 
 pytest.importorskip("exudyn")
 
-import exudyn_arm  # noqa: E402  (after the skip: needs exudyn)
-
 from flexarm import model as fm  # noqa: E402
 from flexarm.beam import euler_bernoulli_frequencies  # noqa: E402
 from flexarm.integrator import advance, initial_state  # noqa: E402
 from flexarm.params import ArmParameters  # noqa: E402
+from harness import exudyn_arm  # noqa: E402  (after the skip: needs exudyn)
 
 ARM = ArmParameters(n_elements=8, damping_ratio=0.0)
 Q0 = np.array([0.3, 0.6, 0.9])

@@ -9,6 +9,8 @@ import pytest
 import fmuhelp as H
 from harness.closed_loop import fmu_loop
 
+pytestmark = pytest.mark.fmu
+
 STOP = -0.5 + 1.5  # first 1.5 s of the window
 MESSAGES = []
 

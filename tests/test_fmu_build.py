@@ -108,15 +108,8 @@ def test_controller_alone(built_fmus):
     assert abs(r["tip_ref_x"][0] - 9.0) < 1e-6 and abs(r["tip_ref_y"][0] - 3.0) < 1e-6
 
 
-def test_guid_reproducible_and_content_derived(built_fmus, tmp_path):
-    again = H.build(tmp_path / "again")
-    for role in ("plant", "controller"):
-        assert again[role]["guid"] == built_fmus[role]["guid"]
-        # byte-identical except the numba caches when they had to be recompiled (LLVM output is not
-        # byte-stable across compilations; the caches are left out of the GUID for that reason)
-        a, b = _entries(again[role]["path"]), _entries(built_fmus[role]["path"])
-        assert a.keys() == b.keys()
-        assert [n for n in a if a[n] != b[n] and "/__pycache__/" not in n] == []
+def test_guid_is_content_derived(built_fmus, tmp_path):
+    """Another plant payload or circle duration, another GUID (the same build again: the build command's test)."""
     heavy = H.build(tmp_path / "payload", payload=5.0, which=("plant",))
     assert heavy["plant"]["guid"] != built_fmus["plant"]["guid"]
     root, _ = _md(heavy["plant"]["path"])
@@ -140,8 +133,14 @@ def test_build_command_writes_the_fmus_and_the_ssp(built_fmus, tmp_path, capsys)
     assert {"resources/FlexArmPlant.fmu", "resources/RobustController.fmu"} <= names
     components = {c.get("name") for c in ssd.iter() if c.tag.endswith("}Component")}
     assert components == {"plant", "controller"}
-    # the same sources give the same FMUs as the session build (content GUID)
-    assert _md(tmp_path / "FlexArmPlant.fmu")[0].get("guid") == _md(built_fmus["plant"]["path"])[0].get("guid")
+    # the same sources give the same FMUs as the session build: the same content GUID, and byte-identical
+    # except the numba caches when they had to be recompiled (LLVM output is not byte-stable across
+    # compilations; the caches are left out of the GUID for that reason)
+    for role, name in (("plant", "FlexArmPlant.fmu"), ("controller", "RobustController.fmu")):
+        assert _md(tmp_path / name)[0].get("guid") == built_fmus[role]["guid"]
+        a, b = _entries(tmp_path / name), _entries(built_fmus[role]["path"])
+        assert a.keys() == b.keys()
+        assert [n for n in a if a[n] != b[n] and "/__pycache__/" not in n] == []
 
 
 def test_the_slaves_are_plain_modules(built_fmus, tmp_path):

@@ -7,6 +7,8 @@ import pytest
 
 import fmuhelp as H
 
+pytestmark = pytest.mark.fmu
+
 OK, WARNING, DISCARD, ERROR = 0, 1, 2, 3
 
 

@@ -1,6 +1,5 @@
 """Non-fmpy hosts: a C master (no Python in the host, empty environment) and libcosim (Jacobi)."""
 import subprocess
-import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -9,7 +8,7 @@ import pytest
 
 import fmuhelp as H
 
-from flexarm_fmu import interface
+pytestmark = pytest.mark.fmu
 
 N_HOST = 1000  # 1 s of closed loop at 1 ms
 BAD_INPUT = ("null-instance", "null-array", "nvalues", "unknown-state", "freed-state", "float32", "dostep-null")
@@ -66,52 +65,11 @@ def test_c_host_fmi3_closed_loop_and_bad_input(fmi3_fmus, fmpy_final, tmp_path):
                    for line in run.stdout.splitlines()), (function, run.stdout)
 
 
-def _libcosim_runs(plant, ctrl, n_steps, payloads):
-    """The loop under libcosim, once per payload, in a subprocess (libcosim may take the process down on
-    error): {payload: {"ok", "tip_x", "tip_y"}} at libcosim's samples k h, k = 0 .. n_steps - 1 (its clock
-    starts at 0, the window's start)."""
-    code = f"""
-import json, sys, numpy as np
-from libcosimpy.CosimExecution import CosimExecution
-from libcosimpy.CosimSlave import CosimLocalSlave
-from libcosimpy.CosimObserver import CosimObserver
-from libcosimpy.CosimEnums import CosimVariableType
-from libcosimpy.CosimLogging import log_output_level, CosimLogLevel
-log_output_level(CosimLogLevel.ERROR)
-NS = 1_000_000
-out = {{}}
-for payload in {list(payloads)!r}:
-    ex = CosimExecution.from_step_size(step_size=NS)
-    p = ex.add_local_slave(CosimLocalSlave(fmu_path={str(plant)!r}, instance_name="plant"))
-    c = ex.add_local_slave(CosimLocalSlave(fmu_path={str(ctrl)!r}, instance_name="controller"))
-    vr = lambda s: {{v.name.decode(): v.reference for v in ex.slave_variables(s)}}
-    pv, cv = vr(p), vr(c)
-    slaves, names = {{"plant": p, "controller": c}}, {{"plant": pv, "controller": cv}}
-    for source, output, target, input_ in {interface.connections(3)!r}:
-        ex.connect_real_variables(slaves[source], names[source][output], slaves[target], names[target][input_])
-    ex.real_initial_value(p, pv["payload_mass"], float(payload))
-    ts = CosimObserver.create_time_series(buffer_size={n_steps + 10})  # the default keeps 10000 samples
-    ex.add_observer(ts)
-    ts.start_time_series(p, pv["tip_x"], CosimVariableType.REAL)
-    ts.start_time_series(p, pv["tip_y"], CosimVariableType.REAL)
-    run = {{"ok": bool(ex.simulate_until(target_time={n_steps} * NS))}}
-    for name in ("tip_x", "tip_y"):
-        times, steps, vals = ts.time_series_real_samples(p, pv[name], 0, {n_steps + 10})
-        run[name] = list(map(float, vals))
-    out[str(payload)] = run
-print("RESULT" + json.dumps(out))
-"""
-    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
-    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
-    import json
-    return {float(k): v for k, v in json.loads(run.stdout.split("RESULT", 1)[1]).items()}
-
-
 def _max_rms(error):
     return float(error.max()), float(np.sqrt(np.mean(error**2)))
 
 
-def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
+def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(libcosim_pair, regression_loop):
     """libcosim (C++ master, fixed-step Jacobi) runs the paper scenario (Mp = 0 and 5 kg, the whole window,
     1 ms). It reads tau after the step, before q, dq are set: measurement_time tells the controller they are one
     step old, and it predicts the joint state. libcosim's clock starts at 0,
@@ -125,15 +83,13 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
     from flexarm.params import PAPER_ARM
     from flexarm.simulate import simulate_closed_loop
     from flexarm.trajectory import load_trajectory
-    from harness.closed_loop import fmu_loop
 
     nominal = H.NOMINAL
     traj = load_trajectory(H.paper_trajectory_file(), expected_arm=nominal)
     n = len(traj.times) - 1
     t = time.perf_counter()
     with ThreadPoolExecutor(max_workers=1) as pool:  # libcosim's subprocess runs while the references compute
-        pending = pool.submit(_libcosim_runs, built_fmus["plant"]["path"], built_fmus["controller"]["path"], n,
-                              (0.0, 5.0))
+        pending = pool.submit(lambda: {payload: libcosim_pair(payload) for payload in (0.0, 5.0)})
         references = {payload: {name: simulate_closed_loop(PAPER_ARM, nominal, traj, ControllerSettings(),
                                                            payload=payload, coupling=coupling,
                                                            compensate_delay=compensate)
@@ -147,8 +103,8 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
     for payload, run in cosim.items():
         assert run["ok"]
         tip = np.stack([run["tip_x"], run["tip_y"]], axis=1)
-        m = len(tip)  # libcosim's time series drops the last sample
-        assert m >= n - 1
+        m = len(tip)  # its samples k h from libcosim's 0, k = 0 .. n
+        assert m == n + 1
         loops = references[payload]
         cosim_max, cosim_rms = _max_rms(np.linalg.norm(tip - loops["compensated"].tip_desired[:m], axis=1))
         figures = {name: _max_rms(loop.tip_error[:m]) for name, loop in loops.items()}
@@ -164,8 +120,7 @@ def test_libcosim_runs_the_paper_scenario_like_the_in_process_loop(built_fmus):
         assert cosim_max <= figures["jacobi"][0]  # no worse than without the prediction (5 kg: 51.19 mm)
         if payload == 0.0:
             assert cosim_max < 10e-6  # issue 14's target; measured 0.315 um (Gauss-Seidel: 0.315 um)
-            master = fmu_loop(str(built_fmus["plant"]["path"]), str(built_fmus["controller"]["path"]),
-                              coupling="jacobi")
+            master = regression_loop("payload0_jacobi")
             assert master.completed
             master_tip = np.stack([master.result["plant.tip_x"], master.result["plant.tip_y"]], axis=1)[:m]
             diff = np.abs(tip - master_tip).max()

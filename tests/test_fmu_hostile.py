@@ -1,4 +1,4 @@
-"""Hostile input against both FMUs (tests/hostile_cases.py): bad state bytes, bad value references, types and
+"""Hostile input against both FMUs (tests/support/hostile_cases.py): bad state bytes, bad value references, types and
 arguments, calls out of the FMI 2.0 sequence, parameters beyond their bounds. Every case runs in a subprocess,
 so a crash is a failed case and not a dead test run; the cases share two subprocesses (one after a crash,
 which resumes behind the crashed case) to keep the cost at a few interpreter and FMU start-ups."""

@@ -6,6 +6,8 @@ import pytest
 
 from harness.leak import measure
 
+pytestmark = pytest.mark.fmu
+
 # The steady leak this guards against was 69 KiB per cycle; measured here 0.5 (plant) and 0.9 KiB (controller)
 # per cycle. Over 60 cycles one more 256 KiB pymalloc arena alone is 4.3 KiB per cycle: the bound allows that.
 MAX_GROWTH_PER_CYCLE = 8 * 1024

@@ -24,6 +24,8 @@ from harness.cli import main
 from harness.closed_loop import fmu_loop, loop_trace
 from harness.master import Component, simulate_system
 
+pytestmark = pytest.mark.fmu
+
 STEP = 1e-3
 STOP = 2.0  # s: the window starts at -0.5 s, the motion at 0
 # The robust loop on the arm's own stage-1 trajectory keeps the exact FEM tip on the circle: measured

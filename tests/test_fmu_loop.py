@@ -5,10 +5,13 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 import fmuhelp as H
 import flexarm
 import flexarm.model
+
+pytestmark = pytest.mark.fmu
 
 N_STEPS = 1500  # first 1.5 s of the window [-0.5, 12.5] s, 1 ms
 

@@ -10,8 +10,8 @@ from fmpy.util import read_csv, write_csv
 from flexarm.params import PAPER_ARM
 from harness import cli
 from harness.master import LoopResult
-from harness.regress import (REFERENCE_DIR, SCENARIOS, TUBES_FILE, check_scenario, load_tubes, parse_setting,
-                             run_regression, settings_from)
+from harness.regress import (REFERENCE_DIR, SCENARIOS, TUBES_FILE, check_scenario, format_report, load_tubes,
+                             parse_setting, run_regression, settings_from)
 
 # The perturbation runs stop at PERTURBATION_STOP s (2.5 s of motion from t0 = -0.5 s): every perturbation
 # below leaves its tube by >= 10x well before then (see test_perturbed_fmus_fail), and the five runs cost
@@ -24,9 +24,12 @@ def scenario(name):
 
 
 @pytest.fixture(scope="module")
-def unperturbed(loop_fmus):
-    plant, controller, _ = loop_fmus
-    return run_regression(plant, controller)
+def unperturbed(regression_loop):
+    """The regression's check of the session's runs of its scenarios (run_regression runs them itself in the
+    perturbation tests below)."""
+    entries = [check_scenario(s["name"], regression_loop(s["name"]), REFERENCE_DIR) for s in SCENARIOS]
+    report = {"passed": all(e["passed"] for e in entries), "scenarios": entries, "settings": {}}
+    return {**report, "text": format_report(report)}
 
 
 def test_committed_references_pass_over_the_whole_window(unperturbed):

@@ -11,6 +11,8 @@ from flexarm_fmu.interface import connections, names
 from harness.master import Component, simulate_system
 from harness.ssp import NS, read_experiment, run_ssp_fmpy, run_ssp_libcosim, write_ssp
 
+pytestmark = pytest.mark.fmu
+
 STOP = 1.0
 PAYLOAD = 2.5
 Q = [f"plant.{name}" for name in names("plant", "q", 3)]

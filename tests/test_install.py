@@ -22,6 +22,8 @@ from fmpy.validation import validate_fmu
 
 import fmuhelp as H
 
+pytestmark = [pytest.mark.fmu, pytest.mark.slow]
+
 
 def _not_sources(directory, names):
     """What a checkout holds besides its sources (for shutil.copytree)."""

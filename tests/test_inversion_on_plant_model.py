@@ -13,6 +13,8 @@ from flexarm.payload import PayloadFamily
 from flexarm.reference import CircleTrajectory
 from flexarm.simulate import run_variant, simulate_closed_loop
 
+pytestmark = pytest.mark.slow
+
 PLANT = PAPER_ARM.replace(geometry="quadratic")
 FAMILY_PAYLOADS = (0.0, 2.5, 5.0)
 

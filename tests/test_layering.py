@@ -1,5 +1,7 @@
 """Dependencies point one way: flexarm (physics and control) <- flexarm_fmu (what the FMUs carry) <- harness
-(build, master, SSP, batch, regression, benchmarks, command line). Read from the import statements."""
+(build, master, SSP, batch, regression, benchmarks, command line). Read from the import statements and from
+the calls that import by name (``importlib.import_module``, ``__import__`` with a literal name); the packages
+load no code by file path, which no layer check could follow and an installed wheel would not have."""
 
 import ast
 import sys
@@ -18,13 +20,21 @@ ALLOWED = {
     "flexarm": {"numpy", "scipy", "numba", "matplotlib"},
     "flexarm_fmu": {"numpy", "pythonfmu", "pythonfmu3", "flexarm"},
     "harness": {"numpy", "fmpy", "pythonfmu", "dask", "distributed", "tqdm", "matplotlib", "pyarrow",
-                "libcosimpy", "ecospy", "fmu_manipulation_toolbox", "pythonfmu3", "flexarm", "flexarm_fmu"},
+                "libcosimpy", "ecospy", "exudyn", "fmu_manipulation_toolbox", "pythonfmu3", "flexarm", "flexarm_fmu"},
 }
+# calls that run a file's code without naming a module
+LOADS_BY_PATH = {"spec_from_file_location", "SourceFileLoader", "run_path", "exec_module"}
+
+
+def _called_name(call: ast.Call) -> str:
+    """``f`` of ``f(...)`` or ``a.b.f(...)``."""
+    function = call.func
+    return function.attr if isinstance(function, ast.Attribute) else getattr(function, "id", "")
 
 
 def _imports(path: Path, top_level_only=False):
-    """(line, top-level package) of every absolute import in the file (function bodies too, unless
-    ``top_level_only``)."""
+    """(line, top-level package) of every absolute import in the file, ``importlib.import_module("name")`` and
+    ``__import__("name")`` included (function bodies too, unless ``top_level_only``)."""
     tree = ast.parse(path.read_text(encoding="utf-8"))
     nodes = tree.body if top_level_only else ast.walk(tree)
     for node in nodes:
@@ -32,6 +42,10 @@ def _imports(path: Path, top_level_only=False):
             yield from ((node.lineno, alias.name.split(".")[0]) for alias in node.names)
         elif isinstance(node, ast.ImportFrom) and node.level == 0:
             yield node.lineno, node.module.split(".")[0]
+        elif isinstance(node, ast.Call) and _called_name(node) in ("import_module", "__import__") and node.args \
+                and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value, str) \
+                and not node.args[0].value.startswith("."):
+            yield node.lineno, node.args[0].value.split(".")[0]
 
 
 @pytest.mark.parametrize("package", sorted(PACKAGES))
@@ -42,6 +56,23 @@ def test_each_layer_imports_only_what_is_below_it(package):
            for line, name in _imports(path)
            if name not in stdlib and name not in ALLOWED[package] and name != package]
     assert bad == []
+
+
+def test_the_layer_check_sees_imports_by_name(tmp_path):
+    path = tmp_path / "by_name.py"
+    path.write_text("import importlib\nimportlib.import_module('tests.fmuhelp')\n__import__('scipy.signal')\n"
+                    "importlib.import_module(f'{name}.runtime')\n")
+    assert list(_imports(path)) == [(1, "importlib"), (2, "tests"), (3, "scipy")]
+
+
+def test_the_packages_load_no_code_by_file_path():
+    """importlib.util.spec_from_file_location and the like: invisible to the layer check, and a path into the
+    checkout (tests/, say) is not in an installed wheel."""
+    loads = [f"{path.relative_to(PACKAGES[package].parent)}:{node.lineno}: {_called_name(node)}"
+             for package in sorted(PACKAGES) for path in sorted(PACKAGES[package].rglob("*.py"))
+             for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+             if isinstance(node, ast.Call) and _called_name(node) in LOADS_BY_PATH]
+    assert loads == []
 
 
 def test_the_slaves_import_flexarm_at_module_level_only():

@@ -13,13 +13,15 @@ import fmuhelp as H
 from harness.fmu_build import STEP_SIZE
 from harness.closed_loop import fmu_loop
 
+pytestmark = pytest.mark.fmu
+
 TOLERANCE = 1e-9  # m, issue 14; measured 0.0 in every host (the same FMUs stepped in the same order)
 
 
 @pytest.fixture(scope="module")
-def gauss_seidel(built_fmus):
+def gauss_seidel(regression_loop):
     """The fmpy master's Gauss-Seidel run of the two FMUs over the whole window: (time, tip, q)."""
-    run = fmu_loop(built_fmus["plant"]["path"], built_fmus["controller"]["path"])
+    run = regression_loop("payload0_gauss-seidel")
     assert run.completed
     r = run.result
     return r["time"], np.stack([r["plant.tip_x"], r["plant.tip_y"]], axis=1), np.stack(

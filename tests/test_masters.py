@@ -18,6 +18,8 @@ from harness.fmu_build import STEP_SIZE
 from harness.closed_loop import fmu_loop
 from harness.ssp import write_ssp
 
+pytestmark = [pytest.mark.fmu, pytest.mark.slow]
+
 # m, every master alike: the target. Measured (this build: the paper's linear plant): 0 to 5e-15 m for the
 # masters that hand over outputs of the same instant; for those one step behind 1.25e-10 m at 0 kg and
 # 5.39e-6 m at 5 kg, what the one-step prediction on the nominal model, which lacks the payload, misses.
@@ -32,11 +34,19 @@ def _ecos():
         pytest.skip(f"Ecos (ecospy) cannot be imported here: {type(exc).__name__}: {exc}")
 
 
+def _tip(run):
+    return np.stack([run.result["plant.tip_x"], run.result["plant.tip_y"]], axis=1)
+
+
 def _fmpy(coupling):
     def run(fmus, payload, **_):
-        r = fmu_loop(fmus["plant"]["path"], fmus["controller"]["path"], payload_kg=payload, coupling=coupling).result
-        return np.stack([r["plant.tip_x"], r["plant.tip_y"]], axis=1)
+        return _tip(fmu_loop(fmus["plant"]["path"], fmus["controller"]["path"], payload_kg=payload, coupling=coupling))
     return run
+
+
+def _regression_run(coupling):
+    """The FMI 2.0 pair's run in harness.regress's scenario of that payload and coupling (the session's)."""
+    return lambda fmus, payload, regression_loop, **_: _tip(regression_loop(f"payload{payload:g}_{coupling}"))
 
 
 def _runner(function, needs=None):
@@ -66,9 +76,9 @@ def _pair(function):
     return lambda fmus, payload, **_: function(fmus["plant"]["path"], fmus["controller"]["path"], payload)
 
 
-MASTERS = {  # name: (FMI version, run(fmus, payload, loop=, ssp=, tmp=) -> tip samples)
-    "fmpy Jacobi": (2, _fmpy("jacobi")),
-    "libcosim, the pair": (2, _runner(_pair(masters.run_libcosim_pair))),
+MASTERS = {  # name: (FMI version, run(fmus, payload, loop=, ssp=, tmp=, the session runs) -> tip samples)
+    "fmpy Jacobi": (2, _regression_run("jacobi")),
+    "libcosim, the pair": (2, _runner(lambda fmus, payload, libcosim_pair, **_: libcosim_pair(payload))),
     "libcosim, FlexArmLoop.ssp": (2, _runner(lambda fmus, payload, ssp, **_: masters.run_libcosim_ssp(ssp))),
     "container, sequential": (2, _runner(_pair(lambda p, c, m: masters.run_container(p, c, m, sequential=True)))),
     "container, parallel": (2, _runner(_pair(lambda p, c, m: masters.run_container(p, c, m, sequential=False)))),
@@ -89,9 +99,9 @@ MASTERS = {  # name: (FMI version, run(fmus, payload, loop=, ssp=, tmp=) -> tip 
 
 
 @pytest.fixture(scope="module")
-def gauss_seidel(built_fmus):
+def gauss_seidel(built_fmus, regression_loop):
     """The fmpy master's Gauss-Seidel run of the FMI 2.0 pair from the DefaultExperiment start, per payload."""
-    return {payload: _fmpy("gauss-seidel")(built_fmus, payload) for payload in PAYLOADS}
+    return {payload: _regression_run("gauss-seidel")(built_fmus, payload, regression_loop) for payload in PAYLOADS}
 
 
 # every master at 5 kg, where the masters one step behind differ most (and an .ssp must apply its payload); at
@@ -103,12 +113,13 @@ CASES = [(master, payload) for master, (fmi, _) in MASTERS.items() for payload i
 
 @pytest.mark.parametrize("master, payload", CASES)
 def test_master_at_its_defaults_gives_the_gauss_seidel_loop(master, payload, built_fmus, fmi3_fmus, loop_fmu,
-                                                            gauss_seidel, tmp_path):
+                                                            gauss_seidel, regression_loop, libcosim_pair, tmp_path):
     fmi, run = MASTERS[master]
     fmus = built_fmus if fmi == 2 else fmi3_fmus
     ssp = write_ssp(built_fmus["plant"]["path"], built_fmus["controller"]["path"], tmp_path / "FlexArmLoop.ssp",
                     parameters={"payload_mass": payload})
-    tip = run(fmus, payload, loop=loop_fmu, ssp=ssp, tmp=tmp_path)
+    tip = run(fmus, payload, loop=loop_fmu, ssp=ssp, tmp=tmp_path, regression_loop=regression_loop,
+              libcosim_pair=libcosim_pair)
     reference = gauss_seidel[payload]
     if len(tip) == 1:  # the C hosts print the final tip only
         reference = reference[-1:]

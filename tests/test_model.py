@@ -3,7 +3,7 @@
 Every test checks a property the model must have whatever its implementation: beam theory for the link FEM,
 conservation of energy and the power balance for the equations of motion, Lagrangian structure (Christoffel
 symbols, gradient of the potential) for V and g, the independent closed-form rigid arm of
-``tests/rigid_arm_reference.py`` for the rigid limit and the payload, and the geometry of Eqs. 1-2 for the
+``tests/support/rigid_arm_reference.py`` for the rigid limit and the payload, and the geometry of Eqs. 1-2 for the
 kinematics. Long-running integrations use a compiled right-hand side built from the model's own kernel,
 checked against ``forward_dynamics`` before use.
 """
@@ -162,6 +162,7 @@ def energy_initial_condition(model):
     return q0, qd0
 
 
+@pytest.mark.slow  # DOP853 over seconds of motion: 30-46 s
 def test_energy_conserved_without_damping_and_torque():
     """Undamped, unforced arm: the total energy T + U is a first integral of the equations of motion, so an
     accurate integration of forward_dynamics (DOP853, rtol 1e-10, atol 1e-12, 10 s) keeps it: measured 5.9e-12
@@ -229,6 +230,7 @@ def test_power_balance_with_torque_damping_and_payload():
     assert rel < 1e-12
 
 
+@pytest.mark.slow  # DOP853 over seconds of motion: 30-46 s
 def test_power_balance_under_gravity():
     """Same balance with a non-zero in-plane gravity: E includes the gravity potential, so the g(q) of the
     dynamics must be consistent with potential_energy (1 s, zeta = 1 %, no torque): measured 2.1e-15

@@ -20,6 +20,8 @@ from filelock import FileLock
 import fmuhelp as H
 from harness.fmu_build.portable import PRUNED_PACKAGES, PYTHON_HOME
 
+pytestmark = pytest.mark.fmu
+
 N_STEPS = 1000  # 1 s of closed loop at 1 ms from -0.5 s
 OTHER_PYTHON = Path.home() / ".pyenv" / "versions" / "3.12.1" / "bin" / "python3.12"
 # the other host's packages: fmpy 0.3.32 needs numpy 2, so the numpy-1 host takes the newest fmpy that runs on it

@@ -1,4 +1,4 @@
-"""Self-checks of the independent rigid-arm reference model (tests/rigid_arm_reference.py)."""
+"""Self-checks of the independent rigid-arm reference model (tests/support/rigid_arm_reference.py)."""
 
 import numpy as np
 import pytest

@@ -51,6 +51,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow  # a stage-1 solve each: 14-29 s
 @pytest.mark.parametrize("name", list(CASES))
 def test_stage1_converges_off_the_defaults(name):
     arm, path = CASES[name]

@@ -11,8 +11,8 @@ the angle from the previous tip slope (or the x axis) to the link's root slope.
 
 Torques are held over each step (set in a pre-step function), like ``flexarm.integrator.advance``; the
 arm starts undeformed at rest. Exudyn's generalized-alpha (``spectralRadius`` as rho_inf), fixed step, one
-thread. Used by tests/test_exudyn_oracle.py and harness/compare_exudyn.py; no payload, motors, gravity or
-damping (the validation motions have none).
+thread. Used by harness.compare_exudyn and tests/test_exudyn_oracle.py (exudyn is a test dependency, the
+``dev`` extra); no payload, motors, gravity or damping (the validation motions have none).
 """
 
 from __future__ import annotations

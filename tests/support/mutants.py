@@ -1,7 +1,7 @@
 """Mutation check: does the fast test subset notice a deliberate physics or plumbing bug?
 
     python3 tasks.py mutants                    # every curated mutant, 2 at a time (what the README reports)
-    .venv/bin/python tests/mutants.py [ID ...] [--jobs N] [--json FILE]
+    .venv/bin/python tests/support/mutants.py [ID ...] [--jobs N] [--json FILE]
 
 Each mutant of ``MUTANTS`` is one exact snippet of flexarm/ or flexarm_fmu/ replaced by a plausible bug (a
 sign, a factor, a swapped weight, a dropped term, a misrouted parameter). One at a time, on a fresh copy of
@@ -25,18 +25,12 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-MUTANT_TIMEOUT_S = 600  # the unmutated subset took 383 s on the loaded 2-core machine; a crawl beyond this is a kill
+ROOT = Path(__file__).resolve().parents[2]
+MUTANT_TIMEOUT_S = 900  # the unmutated subset took 279 s on the shared 2-core machine; a crawl past 3x that is a kill
 
-# Tests that run without building FMUs, cheapest and most discriminating first (pytest -x stops at the first
-# failure): M / V / g structure, the payload, motors and stiffness against independent formulas, the plant
-# slave's parameters, Eq. 8 by hand and the interpolator, the sampled closed loop, the integrator, the
-# trajectory file. Left out:
-# the DOP853 energy runs (30-46 s each; the 7 s power balance with payload covers the same terms), the reduced
-# model and stage 1 (minutes; their own files).
-FAST_TESTS = ["tests/test_model.py", "tests/test_plant_parameters.py", "tests/test_control.py",
-              "tests/test_simulate.py", "tests/test_integrator.py", "tests/test_trajectory_file.py",
-              "-k", "not energy_conserved and not power_balance_under_gravity"]
+# The tests that build or run no FMU and are not slow (the markers of pyproject.toml; conftest.py marks every
+# test that uses an FMU build): what a physics or plumbing bug must fail without minutes of builds.
+FAST_TESTS = ["-m", "not fmu and not slow"]
 
 # (id, file, exact original snippet, replacement)
 MUTANTS = [
@@ -182,6 +176,9 @@ def run_mutant(tmp: Path, files: list[str], mutant) -> dict:
 
 
 def main(argv: list[str]) -> int:
+    if {"-h", "--help"} & set(argv):
+        print(__doc__.strip())
+        return 0
     json_path, jobs = None, 1
     for flag in ("--json", "--jobs"):
         if flag in argv:

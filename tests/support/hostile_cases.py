@@ -1,7 +1,7 @@
 """Hostile-input cases against the two FMUs through fmpy's raw FMI calls, run by tests/test_fmu_hostile.py in
 a subprocess (a crash there is a failed case, not a dead test run):
 
-    PYTHONPATH=tests python tests/hostile_cases.py PLANT_DIR CONTROLLER_DIR CASE [CASE ...]
+    PYTHONPATH=tests/support python tests/support/hostile_cases.py PLANT_DIR CONTROLLER_DIR CASE [CASE ...]
 
 prints ``START name`` before and ``PASS name`` or ``FAIL name: reason`` after each case. Each case makes its
 own instances and checks the status of every call, the log line it leaves, and that the instance still works
@@ -17,7 +17,7 @@ import sys
 import traceback
 import zlib
 
-import fmuhelp as H  # tests/ is on PYTHONPATH (test_fmu_hostile.py)
+import fmuhelp as H  # tests/support is on PYTHONPATH (test_fmu_hostile.py)
 
 from flexarm_fmu import interface, state_format
 

@@ -1,6 +1,6 @@
 """Helpers for the FMU tests: builds with the checkout's shared cache, fmpy slaves with long-lived logger
-callbacks, the Gauss-Seidel closed loop by raw FMI calls (imported as ``fmuhelp``: pytest puts tests/ on the
-path).
+callbacks, the Gauss-Seidel closed loop by raw FMI calls (imported as ``fmuhelp``: tests/support is on pytest's
+``pythonpath``, pyproject.toml).
 
 fmpy 0.3.32 keeps one process-wide pointer to the last Python logger thunk; simulate_fmu(logger=f) leaves
 it dangling and the next FMU message segfaults. So every instance here uses the module-level CALLBACKS.
@@ -22,7 +22,7 @@ from harness.fmu_build.shim import SHIM_SOURCES  # the FMI 2.0 and 3.0 headers
 from harness.fmu_build.trajectories import stage1_trajectory
 from harness.master import fmi_log  # the one process-wide logger: fmpy keeps only the last
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CACHE = ROOT / "dist" / "cache"  # trajectories and compiled kernels, shared by every build of the checkout
 NOMINAL = PAPER_ARM.replace(payload_mass=0.0)
 
@@ -141,7 +141,7 @@ def copy_unzipped(fmu, dest: Path) -> Path:
     return dest
 
 
-HOST_SOURCES = {2: Path(__file__).parent / "fmu_host" / "host.c", 3: Path(__file__).parent / "fmu_host" / "host3.c"}
+HOST_SOURCES = {2: ROOT / "tests" / "fmu_host" / "host.c", 3: ROOT / "tests" / "fmu_host" / "host3.c"}
 
 
 def compile_c_host(dest: Path, fmi: int = 2) -> Path:
