@@ -26,7 +26,7 @@ COMMANDS = {
     "test": [["python", "-m", "pytest", "-q", "-n", "auto", "--dist", "worksteal", "--durations=25"]],
     "bench": [["flexarm", "bench", "plant"], ["flexarm", "bench", "stage1"], ["flexarm", "bench", "fmu"],
               ["flexarm", "bench", "batch", "--runs", "16"]],
-    "mutants": [["python", "tests/mutants.py", "--jobs", "2", "--json", "dist/mutants.json"]],
+    "mutants": [["python", "tests/support/mutants.py", "--jobs", "2", "--json", "dist/mutants.json"]],
 }
 # what each command installs (pip requirement of the project)
 INSTALLS = {"demo": ".", "test": ".[dev]", "bench": ".", "mutants": ".[dev]"}
