@@ -97,7 +97,7 @@ def loop_fmu(built_fmus, tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def loop_fmus(built_fmus):
+def fmu_pair(built_fmus):
     """(plant FMU, controller FMU, "real"): the session build, never a stale dist/."""
     return str(built_fmus["plant"]["path"]), str(built_fmus["controller"]["path"]), "real"
 

@@ -14,8 +14,8 @@ METRICS = ("tip_error_max_m", "tip_error_rms_m", "joint_error_max_rad", "joint_e
 
 
 @pytest.fixture(scope="module")
-def rows(loop_fmus):
-    plant, controller, _ = loop_fmus
+def rows(fmu_pair):
+    plant, controller, _ = fmu_pair
     cases = payload_sweep([0.0, 5.0, -1.0], stop_time=0.5)  # -1 kg: the plant must reject it
     return run_batch(plant, controller, cases, workers=2, progress=False)
 
@@ -57,7 +57,7 @@ def test_monte_carlo_cases():
     assert all(abs(c["youngs_modulus"] / 206e9 - 1) <= 0.05 and abs(c["density"] / 8253 - 1) <= 0.05 for c in cases)
 
 
-def test_cli_batch_on_an_existing_scheduler(loop_fmus, tmp_path, capsys):
+def test_cli_batch_on_an_existing_scheduler(fmu_pair, tmp_path, capsys):
     """`flexarm batch --scheduler ADDRESS` sends the runs to a dask.distributed scheduler it did not start
     (how users outgrow one machine); the table, the plot and the JSON summary come back."""
     import json
@@ -67,7 +67,7 @@ def test_cli_batch_on_an_existing_scheduler(loop_fmus, tmp_path, capsys):
     from harness.cli import main
 
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
-        code = main(["batch", "--fmus", str(Path(loop_fmus[0]).parent), "--payload", "0", "-1", "--scheduler",
+        code = main(["batch", "--fmus", str(Path(fmu_pair[0]).parent), "--payload", "0", "-1", "--scheduler",
                      cluster.scheduler_address, "--out", str(tmp_path / "sweep.csv"), "--json"])
         served = "case" in cluster.scheduler.task_prefixes  # the runs' task keys are case-<i>-<ns>
     assert code == 0 and served
@@ -80,11 +80,11 @@ def test_cli_batch_on_an_existing_scheduler(loop_fmus, tmp_path, capsys):
     assert open(summary["plot"], "rb").read(4) == b"\x89PNG"
 
 
-def test_in_process_engine_is_the_fmu_loop(loop_fmus):
+def test_in_process_engine_is_the_fmu_loop(fmu_pair):
     """``--engine inprocess`` (what the 200-sample Monte Carlo uses) gives the FMU engine's metrics for a
     Monte Carlo case, both variants, over the first 1 s of the window (payload, E and rho off-nominal): the
     tracking errors identical to the last bit (the FMUs wrap the same components)."""
-    plant, controller, _ = loop_fmus
+    plant, controller, _ = fmu_pair
     cases = variant_cases([{"payload_mass": 3.7, "youngs_modulus": 2.1e11 * 1.03, "density": 7800 * 0.98,
                             "stop_time": 0.5}])
     for case in cases:

@@ -69,8 +69,8 @@ PERTURBATIONS = [  # (id, scenario, settings text); the effects were measured th
 
 
 @pytest.mark.parametrize("name, scenario_name, texts", PERTURBATIONS, ids=[p[0] for p in PERTURBATIONS])
-def test_perturbed_fmus_fail(loop_fmus, name, scenario_name, texts):
-    plant, controller, _ = loop_fmus
+def test_perturbed_fmus_fail(fmu_pair, name, scenario_name, texts):
+    plant, controller, _ = fmu_pair
     report = run_regression(plant, controller, scenarios=scenario(scenario_name), stop_time=PERTURBATION_STOP,
                             settings=settings_from(texts))
     print(report["text"])
@@ -88,8 +88,8 @@ def test_perturbed_fmus_fail(loop_fmus, name, scenario_name, texts):
     assert worst["max_diff"] > 10 * worst["tolerance"], worst
 
 
-def test_regress_command_reports_a_perturbation(loop_fmus, capsys):
-    plant, controller, _ = loop_fmus
+def test_regress_command_reports_a_perturbation(fmu_pair, capsys):
+    plant, controller, _ = fmu_pair
     code = cli.main(["regress", "--plant", plant, "--controller", controller, "--scenario", "payload0_gauss-seidel",
                      "--stop-time", "0.5", "--set", "plant.payload_mass=0.1"])
     out = capsys.readouterr().out
@@ -112,10 +112,10 @@ def test_settings_parse():
         "plant": {"motor_inertia[2]": "404", "damping_ratio": "0.011"}, "controller": {"Kv": "72.2"}}
 
 
-def test_regression_tip_shift_fails_with_plot(loop_fmus, tmp_path):
+def test_regression_tip_shift_fails_with_plot(fmu_pair, tmp_path):
     """A 1 um tip shift late in the run (3x the 0 kg Gauss-Seidel tip tracking error, far below the old 1e-4 m
     tube) fails, on exactly the shifted signals, from the time of the shift."""
-    plant, controller, _ = loop_fmus
+    plant, controller, _ = fmu_pair
     name = "payload0_gauss-seidel"
     shifted = tmp_path / "ref"
     shifted.mkdir()
@@ -137,8 +137,8 @@ def test_regression_tip_shift_fails_with_plot(loop_fmus, tmp_path):
     assert Path(report["scenarios"][0]["plot"]).is_file()
 
 
-def test_regression_run_stopping_early_is_reported(loop_fmus):
-    plant, controller, _ = loop_fmus
+def test_regression_run_stopping_early_is_reported(fmu_pair):
+    plant, controller, _ = fmu_pair
     # the plant rejects a negative payload: the run never starts
     report = run_regression(plant, controller, scenarios=scenario("payload0_gauss-seidel"),
                             settings={"plant": {"payload_mass": -1.0}})

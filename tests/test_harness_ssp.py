@@ -19,22 +19,22 @@ Q = [f"plant.{name}" for name in names("plant", "q", 3)]
 
 
 @pytest.fixture(scope="module")
-def ssp(loop_fmus, tmp_path_factory):
-    plant, controller, _ = loop_fmus
+def ssp(fmu_pair, tmp_path_factory):
+    plant, controller, _ = fmu_pair
     return write_ssp(plant, controller, tmp_path_factory.mktemp("ssp"), parameters={"payload_mass": PAYLOAD},
                      step=1e-3, stop_time=STOP)
 
 
 @pytest.fixture(scope="module")
-def jacobi(loop_fmus):
-    plant, controller, _ = loop_fmus
+def jacobi(fmu_pair):
+    plant, controller, _ = fmu_pair
     run = simulate_system([Component("plant", plant, {"payload_mass": PAYLOAD}), Component("controller", controller)],
                           connections(3), step=1e-3, stop_time=STOP, coupling="jacobi")
     assert run.completed, run.message
     return run.result
 
 
-def test_ssp_structure(ssp, loop_fmus):
+def test_ssp_structure(ssp, fmu_pair):
     with zipfile.ZipFile(ssp) as z:
         names = set(z.namelist())
         root = ET.fromstring(z.read("SystemStructure.ssd"))
@@ -49,7 +49,7 @@ def test_ssp_structure(ssp, loop_fmus):
     expected = {(s, o, "output") for s, o, _, _ in connections(3)} | {(t, i, "input") for _, _, t, i in connections(3)}
     assert connectors == expected
     info = read_experiment(ssp)
-    start = float(read_model_description(loop_fmus[0]).defaultExperiment.startTime)
+    start = float(read_model_description(fmu_pair[0]).defaultExperiment.startTime)
     assert info == {"start_time": start, "stop_time": STOP, "step": 1e-3,
                     "parameters": {"plant": {"payload_mass": PAYLOAD}}}
     from fmpy.ssp.ssd import read_ssd  # schema-validates the SSD
@@ -57,9 +57,9 @@ def test_ssp_structure(ssp, loop_fmus):
     assert ssd.system.elements[0].parameterBindings  # parsed, but simulate_ssp never applies it
 
 
-def test_ssp_unknown_parameter_rejected(loop_fmus, tmp_path):
+def test_ssp_unknown_parameter_rejected(fmu_pair, tmp_path):
     with pytest.raises(ValueError, match="no parameter"):
-        write_ssp(loop_fmus[0], loop_fmus[1], tmp_path, parameters={"no_such_parameter": 1.0})
+        write_ssp(fmu_pair[0], fmu_pair[1], tmp_path, parameters={"no_such_parameter": 1.0})
 
 
 def test_ssp_libcosim_matches_master_jacobi(ssp, jacobi):

@@ -78,27 +78,27 @@ def test_estimator_state_resumes_and_repeated_calls_agree(family):
         PayloadController(family, payload_mass=6.0)
 
 
-def _run(loop_fmus, plant_kg, stop_time=None, **controller):
-    plant, ctrl, _ = loop_fmus
+def _run(fmu_pair, plant_kg, stop_time=None, **controller):
+    plant, ctrl, _ = fmu_pair
     run = fmu_loop(plant, ctrl, plant_kg, stop_time=stop_time, controller_start=controller)
     assert run.completed, run.message
     return run, loop_report(run, plant_kg)
 
 
-def test_known_payload_through_the_fmus(loop_fmus, built_fmus):
+def test_known_payload_through_the_fmus(fmu_pair, built_fmus):
     """Issue target 1 mm for any payload in [0, 5] kg; between grid points measured 1.7 um (3.75 kg)."""
     import zipfile
     assert "resources/payload_family.npz" in zipfile.ZipFile(built_fmus["controller"]["path"]).namelist()
-    run, report = _run(loop_fmus, 3.75, payload_mass=3.75)
+    run, report = _run(fmu_pair, 3.75, payload_mass=3.75)
     assert report["tip_error_max_m"] <= 1e-5, report["tip_error_max_m"]
     assert np.all(run.result["controller.payload_estimate"] == 3.75)
 
 
-def test_adaptive_through_the_fmus_at_5kg(loop_fmus):
+def test_adaptive_through_the_fmus_at_5kg(fmu_pair):
     """Plant 5 kg, unknown: the estimate from 0 kg. Issue targets: within 2 % by t = 3 s (measured 4.98 kg),
     tip max <= 5 mm (measured 4.74 mm), rms <= 1 mm: NOT met, measured 1.89 mm (the elastic vibration
     excited while the estimate converges rings on; README). The rms bound is the measured value + 15 %."""
-    run, report = _run(loop_fmus, 5.0, payload_estimation=True)
+    run, report = _run(fmu_pair, 5.0, payload_estimation=True)
     t, estimate = run.result["time"], run.result["controller.payload_estimate"]
     assert abs(estimate[np.searchsorted(t, 3.0)] - 5.0) <= 0.02 * 5.0
     assert np.all(np.abs(estimate[t >= 3.0] - 5.0) <= 0.05 * 5.0)  # measured: within 3.6 % after 3 s
@@ -106,16 +106,16 @@ def test_adaptive_through_the_fmus_at_5kg(loop_fmus):
     assert report["tip_error_rms_m"] <= 2.2e-3
 
 
-def test_adaptive_does_not_disturb_the_nominal_case(loop_fmus):
+def test_adaptive_does_not_disturb_the_nominal_case(fmu_pair):
     """Plant without payload: no worse than 1 um (issue; measured 0.31 um, as the robust loop) over the motion's
     first half; the estimate stays at 0 (measured 0.0 exactly: the family's range holds it)."""
-    run, report = _run(loop_fmus, 0.0, stop_time=6.0, payload_estimation=True)
+    run, report = _run(fmu_pair, 0.0, stop_time=6.0, payload_estimation=True)
     assert report["tip_error_max_m"] <= 1e-6, report["tip_error_max_m"]
     assert np.all(run.result["controller.payload_estimate"] <= 0.01)
 
 
-def test_payload_mass_outside_the_family_is_an_error(loop_fmus):
-    plant, ctrl, _ = loop_fmus
+def test_payload_mass_outside_the_family_is_an_error(fmu_pair):
+    plant, ctrl, _ = fmu_pair
     mark = len(H.LOG)
     with pytest.raises(ValueError, match="initialisation failed: controller.fmi2GetReal returned status 3"):
         fmu_loop(plant, ctrl, 0.0, stop_time=-0.49, controller_start={"payload_mass": 7.0})
@@ -123,12 +123,12 @@ def test_payload_mass_outside_the_family_is_an_error(loop_fmus):
                for m in H.LOG[mark:]), H.LOG[mark:]
 
 
-def test_adaptive_in_process_is_the_fmu_loop(loop_fmus, family):
+def test_adaptive_in_process_is_the_fmu_loop(fmu_pair, family):
     """Both engines run the same estimator: over the first 3 s at 5 kg they agree to round-off (measured
     0 m on the tip; the bound is far below the 1e-4 m the estimate's effect shows there)."""
     from flexarm.simulate import run_variant
 
-    plant, ctrl, _ = loop_fmus
+    plant, ctrl, _ = fmu_pair
     run = fmu_loop(plant, ctrl, 5.0, stop_time=2.5, controller_start={"payload_estimation": True})
     result = run_variant("adaptive", 5.0, family.members[0], family=family, extra_rest=2.5 - 12.5)
     assert result.payload_estimate[-1] > 2.0  # it moved
