@@ -13,7 +13,8 @@ from typing import NamedTuple
 import numpy as np
 
 from .integrator import IntegratorSettings, PlantState, advance, initial_state
-from .model import Model, modified_joint_angles, tip_deflections, tip_position
+from .kernels import _plant_outputs
+from .model import Model
 
 __all__ = ["JointState", "PlantOutputs", "ArmPlant"]
 
@@ -47,13 +48,13 @@ class ArmPlant:
     def restore(self, state: PlantState) -> None:
         """Continue from ``state`` (a copy of one this plant had)."""
         self.state = state
-        self._measurement = self._outputs = None
+        self._measurement = self._outputs = self._output_vector = None
 
     def step(self, tau, h: float) -> None:
         """Advance over h with tau held. ValueError (bad tau or h) or IntegratorError leave the plant as it was."""
         self.restore(advance(self.model, self.state, tau, h, self.settings))
 
-    # Both are read from the state when first asked for, once per state; their arrays are views of it or new,
+    # These are read from the state when first asked for, once per state; their arrays are views of it or new,
     # never written (advance returns a new state), so they stay valid after later steps.
     @property
     def measurement(self) -> JointState:
@@ -65,7 +66,21 @@ class ArmPlant:
     @property
     def outputs(self) -> PlantOutputs:
         if self._outputs is None:
-            model, q, n = self.model, self.state.q, self.model.n_links
-            self._outputs = PlantOutputs(q[:n], self.state.qd[:n], tip_position(model, q),
-                                         modified_joint_angles(model, q), tip_deflections(model, q))
+            n = self.model.n_links
+            flat = self.output_vector
+            self._outputs = PlantOutputs(flat[:n], flat[n:2 * n], flat[2 * n:2 * n + 2], flat[2 * n + 2:3 * n + 2],
+                                         flat[3 * n + 2:])
         return self._outputs
+
+    @property
+    def output_vector(self) -> np.ndarray:
+        """The fields of ``outputs`` end to end (4 n + 2 values, one compiled pass; read-only)."""
+        if self._output_vector is None:
+            model = self.model
+            flat = np.empty(4 * model.n_links + 2)
+            _plant_outputs(self.state.q, self.state.qd, model.lengths, model.tip_deflection, model.tip_slope,
+                           model.foreshortening_tip, model.kernel.quadratic, model.gamma, model.tip_deflection_map,
+                           flat)
+            flat.flags.writeable = False
+            self._output_vector = flat
+        return self._output_vector

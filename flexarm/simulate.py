@@ -144,7 +144,8 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
                          variant: str | None = None, t_end: float | None = None,
                          max_joint_error: float = 1.0, record_every: int = 1,
                          coupling: str = "gauss-seidel", compensate_delay: bool = False,
-                         max_wall_s: float | None = None, controller=None) -> SimulationResult:
+                         max_wall_s: float | None = None, controller=None,
+                         plant_modes: int | None = None) -> SimulationResult:
     """Sampled-data closed loop of the Eq. 8 law on the FEM plant over the trajectory window.
 
     plant_params: the plant (its own mesh; ``payload`` overrides its payload_mass if given).
@@ -166,6 +167,9 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
     see WALL_LIMIT_S).
     ``controller``: a prebuilt controller for the trajectory (``flexarm.payload.PayloadController``) instead of
     ``ArmController(nominal, trajectory, settings)``; its payload estimate is recorded.
+    ``plant_modes``: the plant in that many reduced coordinates per link (``flexarm.model.build_model``; the
+    plant FMU's are ``flexarm.model.plant_modes``), default the nodal mesh; the result's q is then the reduced
+    coordinates.
     """
     check_coupling(coupling)
     if not (np.isfinite(step) and step > 0):
@@ -178,7 +182,7 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
         nominal_params = ArmParameters.from_dict(arm)
     if payload is not None:
         plant_params = plant_params.replace(payload_mass=float(payload))
-    plant_model = build_model(plant_params)
+    plant_model = build_model(plant_params, modes=plant_modes)
     nominal = build_model(nominal_params)
     ref = TrajectoryInterpolator(trajectory)
     if plant_model.n_links != nominal.n_links:

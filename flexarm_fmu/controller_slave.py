@@ -60,6 +60,8 @@ class RobustController(glue.FlexarmSlave):
     ROLE = "controller"
     OUTPUTS = PayloadControllerOutputs
     REJECTED_CONSEQUENCE = "the outputs are NaN and doStep fails until a valid value is set"
+    INPUTS_CHANGE_OUTPUTS = True  # tau is direct feedthrough of q, dq
+    WATCHED_INPUT = "measurement_time"  # set by the master: its start value is no measurement (_stamp_set)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -72,14 +74,13 @@ class RobustController(glue.FlexarmSlave):
         self._reference = None  # PayloadFamily of the baked trajectories, once loaded
         self._controller = None  # PayloadController of the current parameters, built when first needed
         self._outputs = None  # [tau, q_ref, tip_ref, payload_estimate] at the current time and inputs; None = to compute
+        self._outputs_generation = -1  # FastExchange.generation the outputs were computed at
         self._estimator_state = None  # the estimator's state to resume from (FMU state), else None
         self._reported = set()
         self._compensator = None  # DelayCompensator of the nominal model and trajectory, once a delay is seen
         self._nominal_trajectory = None  # (nominal arm, stage-1 trajectory) the compensator is built from
         variables = self.interface_variables().items()
         self._tau_vrs = frozenset(vr for vr, v in variables if v.signal.name == "tau")
-        self._stamp_vr = next(vr for vr, v in variables if v.signal.name == "measurement_time")
-        self._stamp_set = False  # the master has set measurement_time: its start value is no measurement
         self._reset_delay_tracking()
 
     def _reset_delay_tracking(self):
@@ -107,19 +108,29 @@ class RobustController(glue.FlexarmSlave):
         self._estimator_state = None  # a new controller starts its estimate from payload_mass
 
     def _output_array(self):
-        if self._outputs is None:
-            self._outputs = self._compute_outputs()
+        generation = self._fx.generation  # inputs the shim stored since the outputs were computed make them stale
+        if self._outputs is None or self._outputs_generation != generation:
+            self._outputs, self._outputs_generation = self._compute_outputs(), generation
         return self._outputs
 
-    def set_real(self, vrs, values):
-        super().set_real(vrs, values)
-        self._stamp_set = self._stamp_set or self._stamp_vr in vrs
-
-    def get_real(self, vrs):
-        values = super().get_real(vrs)
+    def _outputs_read(self, vrs):
         if self._tau_read is None and not self._tau_vrs.isdisjoint(vrs):
             self._tau_read = self._output_array()[:self.n_links].copy()
-        return values
+
+    def _published_outputs(self):
+        # a read after tau was first read changes nothing (module docstring): the shim may serve it
+        if self._tau_read is None or self._outputs is None or self._outputs_generation != self._fx.generation:
+            return None
+        return self._outputs
+
+    @property
+    def _stamp_set(self) -> bool:
+        """The master has set measurement_time: its start value is no measurement."""
+        return self._fx.watched_set
+
+    @_stamp_set.setter
+    def _stamp_set(self, value: bool):
+        self._fx.watched_set = value
 
     # ------------------------------------------------------------------------------------ law
     def _error_once(self, msg):
@@ -157,13 +168,11 @@ class RobustController(glue.FlexarmSlave):
     def _compute_outputs(self) -> np.ndarray:
         """[tau, q_ref, tip_ref] at the current time and inputs, computed once per change; NaN where
         unavailable (the reason is logged once)."""
-        n = self.n_links
-        nan = np.full(n, math.nan)
-        unavailable = PayloadControllerOutputs(nan, nan, np.full(2, math.nan), np.full(1, math.nan))
         if not self._ready() or self._built_controller() is None:
-            return self.pack(unavailable)
+            return self._unavailable()
         t = self._trajectory_time()
-        if all(map(math.isfinite, self._inputs[:2 * n].tolist())):
+        joints = self._inputs[:2 * self.n_links].tolist()
+        if math.isfinite(sum(joints)) or all(map(math.isfinite, joints)):  # the sum first: one test when all are
             try:
                 return self.pack(self._controller.outputs(t, *self._joint_state(t)))
             except Exception as exc:
@@ -173,11 +182,14 @@ class RobustController(glue.FlexarmSlave):
                    for i, v in enumerate(values.tolist()) if not math.isfinite(v)]
             self._error_once(f"tau at t = {self._time:.6g} s not computed: input {', '.join(bad)} not finite")
         try:
-            return self.pack(PayloadControllerOutputs(nan, *self._controller.references(t),
+            return self.pack(PayloadControllerOutputs(np.full(self.n_links, math.nan), *self._controller.references(t),
                                                       np.array([self._controller.estimate])))
         except Exception as exc:
             self._error_once(f"reference at t = {t!r} s failed: {type(exc).__name__}: {exc}")
-            return self.pack(unavailable)
+            return self._unavailable()
+
+    def _unavailable(self) -> np.ndarray:
+        return np.full(self._n_outputs, math.nan)
 
     def _trajectory_time(self) -> float:
         """The controller's time on the trajectory's clock: the trajectory starts at the experiment's start."""

@@ -126,6 +126,70 @@ class Reporter:
         return False
 
 
+class FastExchange:
+    """The block the libpython shims serve Real inputs and outputs from without entering Python
+    (``shim/fast_exchange.h``, whose layout this mirrors): a header (flags, then each value reference's input
+    slot and output slot, -1 where the shim must not serve), the slave's input array itself and a copy of its
+    outputs. The slave announces the block's addresses once (``announcement``, logged in ``CATEGORY``, which
+    the shims take out of the log) and ``publish``es after each call it handles what the shim may serve until
+    the next one."""
+
+    CATEGORY = "flexarmFastExchange"
+    MAGIC = 0x31756D6678656C66
+    (_MAGIC, _SELF, _GET_READY, _SET_READY, _SET_CLEARS_GET, _GENERATION, _WATCHED_VR, _WATCHED_SET,
+     _N_VR, _HEADER) = range(10)
+
+    def __init__(self, inputs: np.ndarray, n_outputs: int, input_slots: Mapping[int, int],
+                 output_slots: Mapping[int, int], inputs_change_outputs: bool, watched_vr: int | None):
+        if not (inputs.dtype == np.float64 and inputs.flags.c_contiguous):
+            raise ValueError("the input array must be contiguous float64")
+        n_vr = max([*input_slots, *output_slots], default=-1) + 1
+        header = np.full(self._HEADER + 2 * n_vr, -1, np.int64)
+        header[:self._HEADER] = 0
+        for table, base in ((input_slots, self._HEADER), (output_slots, self._HEADER + n_vr)):
+            for vr, slot in table.items():
+                header[base + vr] = slot
+        header[[self._MAGIC, self._SELF, self._N_VR, self._SET_CLEARS_GET, self._WATCHED_VR]] = (
+            self.MAGIC, header.ctypes.data, n_vr, int(inputs_change_outputs), -1 if watched_vr is None else watched_vr)
+        self._arrays = (header, inputs, np.zeros(n_outputs))  # kept alive: the shim points into them
+        self._flags = memoryview(header)  # scalar access without numpy's per-item cost
+        self.outputs = self._arrays[2]
+        self.announced = False
+
+    def announcement(self) -> str:
+        return " ".join(f"{a.ctypes.data:x}" for a in self._arrays)
+
+    def publish(self, outputs, inputs_settable: bool) -> None:
+        """Let the shim serve reads of ``outputs`` (None: none) and writes of inputs (``inputs_settable``)."""
+        flags = self._flags
+        flags[self._GET_READY] = flags[self._SET_READY] = 0  # what a failure below leaves
+        if outputs is not None:
+            if outputs is not self.outputs:  # a slave may compute its outputs into the block itself
+                self.outputs[:] = outputs
+            flags[self._GET_READY] = 1
+        flags[self._SET_READY] = int(inputs_settable)
+
+    @property
+    def generation(self) -> int:
+        """Counts the writes of inputs (the shim's and the slave's own)."""
+        return self._flags[self._GENERATION]
+
+    def inputs_written(self, vrs) -> None:
+        flags = self._flags
+        flags[self._GENERATION] += 1
+        if flags[self._WATCHED_VR] in vrs:
+            flags[self._WATCHED_SET] = 1
+
+    @property
+    def watched_set(self) -> bool:
+        """Whether the watched input has been written (by the shim or the slave)."""
+        return bool(self._flags[self._WATCHED_SET])
+
+    @watched_set.setter
+    def watched_set(self, value: bool) -> None:
+        self._flags[self._WATCHED_SET] = int(value)
+
+
 def check_step(current_time, step_size) -> str | None:
     """None if (current_time, step_size) is a valid doStep request, else the reason."""
     if not is_finite_number(current_time):
@@ -161,6 +225,11 @@ def fmi_call(function: str, refused=lambda self, *args: False):
                     return refused(self, *args)
                 except Exception:
                     return refused(None, *args)
+            finally:
+                try:
+                    self._publish()
+                except Exception:  # publish clears the flags first: the shim then passes every call on
+                    pass
         return call
     return wrap
 
@@ -197,6 +266,8 @@ class FlexarmSlave(Fmi2Slave):
     ROLE: str  # the component in interface.COMPONENTS
     OUTPUTS: type  # the library component's outputs (a NamedTuple): its fields are the Real output signals
     REJECTED_CONSEQUENCE: str  # what a refused parameter value entails, appended to the refusal
+    INPUTS_CHANGE_OUTPUTS: bool  # direct feedthrough: writing an input makes the outputs stale
+    WATCHED_INPUT: str | None = None  # the input signal whose first write the slave needs to know of (watched_set)
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -207,6 +278,8 @@ class FlexarmSlave(Fmi2Slave):
             raise TypeError(f"{cls.__name__}.REJECTED_CONSEQUENCE must say what a refused parameter value entails")
         outputs = tuple(s.name for s in interface.COMPONENTS[role].signals
                         if s.causality == "output" and s.type == "Real")
+        if not isinstance(getattr(cls, "INPUTS_CHANGE_OUTPUTS", None), bool):
+            raise TypeError(f"{cls.__name__}.INPUTS_CHANGE_OUTPUTS must say whether its outputs depend on its inputs")
         if getattr(getattr(cls, "OUTPUTS", None), "_fields", None) != outputs:
             raise TypeError(f"{cls.__name__}.OUTPUTS must be a NamedTuple with the {role}'s Real output signals "
                             f"{outputs} of the interface table as fields, not {getattr(cls, 'OUTPUTS', None)!r}")
@@ -228,7 +301,16 @@ class FlexarmSlave(Fmi2Slave):
 
     @abc.abstractmethod
     def _inputs_changed(self) -> None:
-        """Called after inputs were set (values in ``_inputs``), before the next output read or step."""
+        """Called after inputs were set through the slave (values in ``_inputs``), before the next output read or
+        step. Inputs the shim stores itself do not call it; both count ``_fx.generation`` up."""
+
+    @abc.abstractmethod
+    def _published_outputs(self) -> np.ndarray | None:
+        """The Real outputs the shim may serve until the next call the slave handles: current, and read without
+        side effect; None when a read must reach the slave."""
+
+    def _outputs_read(self, vrs) -> None:
+        """Called after Real outputs ``vrs`` were served by the slave (not by the shim)."""
 
     @abc.abstractmethod
     def _parameters_changed(self) -> None:
@@ -290,6 +372,10 @@ class FlexarmSlave(Fmi2Slave):
                                    if v.signal.causality == kind and v.signal.type == "Real"}
                             for kind in ("input", "output")}
         self._n_outputs = len(self._real_slots["output"])
+        watched = [vr for vr, v in self._variables.items() if v.signal.name == self.WATCHED_INPUT
+                   and v.signal.causality == "input"]
+        self._fx = FastExchange(self._inputs, self._n_outputs, self._real_slots["input"], self._real_slots["output"],
+                                self.INPUTS_CHANGE_OUTPUTS, watched[0] if watched else None)
         self._requests = {}
         self._refused_at = None  # the FMU's time when its last doStep was refused, else None
         self._stuck_at = None  # (FMU time, requested time) of the last doStep refused for another time
@@ -320,6 +406,15 @@ class FlexarmSlave(Fmi2Slave):
         """The slots of input ``signal`` in the input array (a view)."""
         slots = [v.slot for v in self._variables.values() if v.signal.name == signal and v.signal.causality == "input"]
         return self._inputs[slots[0]:slots[-1] + 1]
+
+    def _publish(self):
+        """After each call: what the shim may serve until the next (``FastExchange``); the block is announced
+        at the first call, whose log the shim reads at its end."""
+        fx, mode = self._fx, self._mode
+        if not fx.announced:
+            fx.announced = True
+            self.log(fx.announcement(), Fmi2Status.ok, FastExchange.CATEGORY)
+        fx.publish(self._published_outputs() if mode in _GET else None, mode in _SET)
 
     def pack(self, outputs) -> np.ndarray:
         """The Real output array from ``outputs`` (an ``OUTPUTS``: its fields are the table's Real output
@@ -400,6 +495,7 @@ class FlexarmSlave(Fmi2Slave):
             else:
                 self._set_parameter(v, value)
         if inputs:
+            self._fx.inputs_written(vrs)
             self._inputs_changed()
         return True
 
@@ -424,8 +520,11 @@ class FlexarmSlave(Fmi2Slave):
         slots = self._bulk(vrs, "output")
         if slots is not None:
             values = self._output_array().tolist()
-            return [values[i] for i in slots]
-        return self._get("fmi2GetReal", vrs, "Real")
+            values = [values[i] for i in slots]
+        else:
+            values = self._get("fmi2GetReal", vrs, "Real")
+        self._outputs_read(vrs)
+        return values
 
     @fmi_call("fmi2SetReal")
     def set_real(self, vrs, values):
@@ -434,6 +533,7 @@ class FlexarmSlave(Fmi2Slave):
             return self._set("fmi2SetReal", vrs, values, "Real")
         for slot, value in zip(slots, values):
             self._inputs[slot] = value
+        self._fx.inputs_written(vrs)
         self._inputs_changed()
 
     @fmi_call("fmi2GetInteger", _fallback("Integer"))
@@ -540,6 +640,7 @@ class FlexarmSlave(Fmi2Slave):
             self._mode, self.parameters, self._rejected = restored
             self._inputs[:] = values.pop("inputs")
             self._parameters_changed()
+            self._fx.inputs_written(())
             self._inputs_changed()  # before the slave's part, which may restore what these hooks reset
             prefix = f"{self.ROLE}/"
             self._restore({name[len(prefix):]: value for name, value in values.items() if name.startswith(prefix)})

@@ -43,6 +43,7 @@ class FlexArmPlant(glue.FlexarmSlave):
     ROLE = "plant"
     OUTPUTS = PlantFmuOutputs
     REJECTED_CONSEQUENCE = "doStep will fail until a valid value is set"
+    INPUTS_CHANGE_OUTPUTS = False  # tau acts through the next doStep
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -80,6 +81,9 @@ class FlexArmPlant(glue.FlexarmSlave):
     def _inputs_changed(self):
         pass  # tau is checked at doStep
 
+    def _published_outputs(self):
+        return self._out
+
     def _parameters_changed(self):
         if self._plant is None:  # the model is (re)built from the parameters at initialisation
             self._out = self._rest_outputs()
@@ -100,6 +104,14 @@ class FlexArmPlant(glue.FlexarmSlave):
 
     def _packed(self, outputs: PlantOutputs, time: float) -> np.ndarray:
         return self.pack(PlantFmuOutputs(*outputs, np.array([time])))
+
+    def _plant_outputs(self) -> np.ndarray:
+        """The output array of the plant's current state (its ``output_vector`` and its time), written into the
+        fast-exchange block's outputs (served from there without a copy; reads copy them)."""
+        out = self._fx.outputs
+        out[:-1] = self._plant.output_vector
+        out[-1] = self._plant.state.time
+        return out
 
     def _build(self):
         arm = self._arm()
@@ -126,7 +138,7 @@ class FlexArmPlant(glue.FlexarmSlave):
         try:
             arm = self._build()
             self._plant = ArmPlant(self._model, np.array(self.parameters["q0"], float), time=self._t0)
-            self._out = self._packed(self._plant.outputs, self._plant.state.time)
+            self._out = self._plant_outputs()
             self._init_error = None
             self.rep.info(f"initialised: n_dof = {self._model.n_dof} ({self._model.modes or 'nodal'} coordinates "
                           f"per link), arm hash {arm.parameter_hash()[:16]}, "
@@ -156,7 +168,7 @@ class FlexArmPlant(glue.FlexarmSlave):
         except Exception as exc:
             return self.rep.error(f"doStep from t = {current_time:.6g} s failed with tau = {tau.tolist()} N.m: "
                                   f"{type(exc).__name__}: {exc}")
-        self._out = self._packed(self._plant.outputs, self._plant.state.time)
+        self._out = self._plant_outputs()
         return True
 
     # ------------------------------------------------------------------------------------ FMU state
@@ -181,4 +193,4 @@ class FlexArmPlant(glue.FlexarmSlave):
         plant = ArmPlant(self._model, np.array(self.parameters["q0"], float), time=self._t0)
         plant.restore(PlantState.from_vector(vector, self._model.n_dof, self._model.n_links))
         self._plant = plant
-        self._out = self._packed(plant.outputs, plant.state.time)
+        self._out = self._plant_outputs()

@@ -61,7 +61,7 @@ def run_case(plant_fmu: str, controller_fmu: str, case: dict, engine: str = "fmu
         n_log = len(fmi_log().messages)  # the log is per process: keep only this run's messages
         run = fmu_loop(plant_fmu, controller_fmu, payload_kg=payload, step=case.get("step", 1e-3),
                        coupling=case.get("coupling", "gauss-seidel"), stop_time=case.get("stop_time"),
-                       plant_start=plant_start, controller_start=controller_start)
+                       plant_start=plant_start, controller_start=controller_start, pool=_pool())
         errors = [f"{inst}: {msg}" for inst, status, _, msg in run.log[n_log:] if status >= 3]
         if run.result.size < 2:
             raise RuntimeError(f"{run.message}; " + "; ".join(errors[-3:]))
@@ -77,6 +77,20 @@ def run_case(plant_fmu: str, controller_fmu: str, case: dict, engine: str = "fmu
 
 
 _BAKED: dict = {}  # per worker process: (plant FMU, controller FMU) -> (plant arm, trajectory, family)
+_POOL = []  # per worker process: the harness.master.InstancePool its cases share
+
+
+def _pool():
+    """The loaded FMU instances of this process: a case restores the FMUs' state after initialisation instead
+    of loading them again (``harness.master.InstancePool``)."""
+    if not _POOL:
+        import atexit
+
+        from .master import InstancePool
+
+        _POOL.append(InstancePool())
+        atexit.register(_POOL[0].close)
+    return _POOL[0]
 
 
 def _baked(plant_fmu: str, controller_fmu: str):
@@ -329,28 +343,37 @@ def plot_summary(rows: list[dict], path, *, seed: int | None = None) -> str:
 
 def batch_benchmark(plant_fmu, controller_fmu, n_runs: int = 16, stop_time=None, workers=(1, 2),
                     repeats: int = 3) -> dict:
-    """The same ``n_runs`` payload cases on 1 worker and on 2 workers, ``repeats`` times each; median wall
-    times and the speed-up ratio of the medians. Cluster start-up is excluded (the cluster is started,
-    warmed with one run per worker, then timed)."""
+    """The same ``n_runs`` payload cases on 1 worker and on 2 workers through the FMUs, and on 1 worker with
+    ``engine="inprocess"``, ``repeats`` times each (interleaved on 1 worker); median wall times, the speed-up
+    ratio of the medians and the cost per case of the two engines. Cluster start-up is excluded (the cluster is
+    started, warmed with one run per worker and engine, then timed)."""
     from dask.distributed import Client, LocalCluster
 
     cases = payload_sweep(np.linspace(0.0, 5.0, n_runs), **({"stop_time": stop_time} if stop_time else {}))
     samples = {}
+    inprocess = []
     for n in workers:
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
                 Client(cluster) as client:
             warm = dict(cases[0], stop_time=0.01)
             client.run(lambda: None)
-            run_batch(plant_fmu, controller_fmu, [warm] * n, scheduler=client, progress=False)
+            engines = ("fmu", "inprocess") if n == 1 else ("fmu",)
+            for engine in engines:
+                run_batch(plant_fmu, controller_fmu, [warm] * n, scheduler=client, progress=False, engine=engine)
             samples[n] = []
             for _ in range(repeats):
-                t0 = time.perf_counter()
-                rows = run_batch(plant_fmu, controller_fmu, cases, scheduler=client, progress=False)
-                samples[n].append(time.perf_counter() - t0)
-                failed = [r for r in rows if r["status"] != "ok"]
-                if failed:
-                    raise RuntimeError(f"{len(failed)} benchmark runs failed: {failed[0].get('error')}")
+                for engine in engines:
+                    t0 = time.perf_counter()
+                    rows = run_batch(plant_fmu, controller_fmu, cases, scheduler=client, progress=False,
+                                     engine=engine)
+                    (samples[n] if engine == "fmu" else inprocess).append(time.perf_counter() - t0)
+                    failed = [r for r in rows if r["status"] != "ok"]
+                    if failed:
+                        raise RuntimeError(f"{len(failed)} benchmark runs failed: {failed[0].get('error')}")
     walls = {n: float(np.median(v)) for n, v in samples.items()}
     lo, hi = workers
+    per_case = {"fmu": walls[lo] / n_runs, "inprocess": float(np.median(inprocess)) / n_runs}
     return {"n_runs": n_runs, "repeats": repeats, "wall_s": walls, "samples_s": samples,
-            "ratio": walls[lo] / walls[hi], "per_run_s": {n: w / n_runs * n for n, w in walls.items()}}
+            "inprocess_samples_s": inprocess, "ratio": walls[lo] / walls[hi],
+            "per_run_s": {n: w / n_runs * n for n, w in walls.items()}, "per_case_s": per_case,
+            "fmu_over_inprocess": per_case["fmu"] / per_case["inprocess"]}

@@ -8,8 +8,11 @@
   component the plant FMU wraps: ``advance`` plus the outputs) with the torques that FMU run applied;
 * ``control``: what the controller FMU computes per step, without FMI: ``flexarm.controller.ArmController``
   (Eq. 8 and the references) at the measured states of that run;
-* ``in_process``: ``flexarm.simulate.simulate_closed_loop`` over the same window (the same components
-  stepped by ``flexarm.loop.step_closed_loop``, no FMI at all).
+* ``in_process``: ``flexarm.simulate.simulate_closed_loop`` over the same window on the plant FMU's model
+  (the same components stepped by ``flexarm.loop.step_closed_loop``, no FMI at all).
+
+``fmu_benchmark_table`` runs it for the FMI 2.0 pair at the built mesh and at n_e = 8, the FMI 3.0 pair and
+``FlexArmLoop.fmu`` (``flexarm bench fmu``).
 
 The FMI overhead is ``fmu - physics - control``: the master's calls, pythonfmu's C++/Python crossing and
 the slaves' FMI glue. Every figure is the median over the repeats; fractions and ratios are of medians.
@@ -20,7 +23,6 @@ warm instantiation, and the loop's cost per step.
 
 from __future__ import annotations
 
-import math
 import tempfile
 import time
 from pathlib import Path
@@ -68,16 +70,19 @@ def _control(controller, times, qs, qds) -> float:
     return time.perf_counter() - wall
 
 
-def loop_benchmark(plant_fmu: str, controller_fmu: str, repeats: int = 5, n_elements: int | None = None) -> dict:
-    """Medians of ``repeats`` closed loops through the FMUs (the plant's mesh set to ``n_elements`` if given)
-    against their physics, their control and the in-process loop (left out with ``n_elements``: that loop
-    runs the nodal mesh, the plant FMU the reduced coordinates of ``plant_modes``)."""
+def loop_benchmark(plant_fmu: str, controller_fmu: str, repeats: int = 5, n_elements: int | None = None,
+                   loop_fmu: str | None = None) -> dict:
+    """Medians of ``repeats`` closed loops through the FMUs (the plant's mesh set to ``n_elements`` if given;
+    through ``loop_fmu``, a FlexArmLoop.fmu of the same build, instead of the pair if given) against their
+    physics, their control and the in-process loop on the plant FMU's model (``plant_modes``), interleaved.
+    The physics and control split replays the pair's run (the loop FMU holds the same two FMUs)."""
     plant_params, trajectory = _baked_in(plant_fmu, controller_fmu)
     start = {}
     if n_elements is not None:
         plant_params = plant_params.replace(n_elements=n_elements)
         start["n_elements"] = n_elements
-    plant = build_model(plant_params, modes=plant_modes(plant_params))  # the plant FMU's model
+    modes = plant_modes(plant_params)
+    plant = build_model(plant_params, modes=modes)  # the plant FMU's model
     settings = ControllerSettings()
     controller = ArmController(build_model(trajectory.arm), trajectory, settings, lead=settings.lead(STEP))
     samples = {"fmu": [], "physics": [], "control": [], "in_process": []}
@@ -88,39 +93,85 @@ def loop_benchmark(plant_fmu: str, controller_fmu: str, repeats: int = 5, n_elem
             raise RuntimeError(f"benchmark loop failed: {run.message}")
         trace = loop_trace(run)
         simulated = float(trace.times[-1] - trace.times[0])
+        if loop_fmu is not None:
+            run = _single_fmu_loop(loop_fmu)
         samples["fmu"].append(run.wall_s)
         samples["physics"].append(_physics(plant, trace.q_r[0], trace.tau[:-1]))
         samples["control"].append(_control(controller, trace.times, trace.q_r, trace.qd_r))
-        if n_elements is None:
-            samples["in_process"].append(simulate_closed_loop(plant_params, trajectory.arm, trajectory, settings,
-                                                              step=STEP).wall_s)
-    median = {k: float(np.median(v)) if v else math.nan for k, v in samples.items()}
+        samples["in_process"].append(simulate_closed_loop(plant_params, trajectory.arm, trajectory, settings,
+                                                          step=STEP, plant_modes=modes).wall_s)
+    median = {k: float(np.median(v)) for k, v in samples.items()}
     fmi = median["fmu"] - median["physics"] - median["control"]
     n_steps = int(round(simulated / STEP))
     return {
+        "fmus": "FlexArmLoop.fmu" if loop_fmu else f"FMI {_fmi_version(plant_fmu)} pair",
         "n_elements": plant_params.n_elements, "geometry": plant_params.geometry, "plant_dof": plant.n_dof,
         "simulated_s": simulated, "steps": n_steps, "repeats": repeats, "median_wall_s": median,
         "samples_wall_s": samples,
         "rtf": {"fmu": simulated / median["fmu"], "in_process": simulated / median["in_process"]},
         "per_step_us": {"fmu": median["fmu"] / n_steps * 1e6, "physics": median["physics"] / n_steps * 1e6,
-                        "control": median["control"] / n_steps * 1e6, "fmi_overhead": fmi / n_steps * 1e6},
+                        "control": median["control"] / n_steps * 1e6, "fmi_overhead": fmi / n_steps * 1e6,
+                        "in_process": median["in_process"] / n_steps * 1e6},
         "fraction": {"physics": median["physics"] / median["fmu"], "control": median["control"] / median["fmu"],
                      "fmi_overhead": fmi / median["fmu"]},
         "fmu_over_in_process": median["fmu"] / median["in_process"],
     }
 
 
+def _fmi_version(fmu) -> str:
+    from fmpy import read_model_description
+
+    return read_model_description(str(fmu)).fmiVersion
+
+
+def _single_fmu_loop(fmu: str):
+    """FlexArmLoop.fmu over its DefaultExperiment with the project's master, every Real output recorded."""
+    from fmpy import read_model_description
+
+    from .master import Component, simulate_system
+
+    outputs = [v.name for v in read_model_description(fmu).modelVariables
+               if v.causality == "output" and v.type in ("Real", "Float64")]
+    run = simulate_system([Component("loop", fmu, {})], [], step=STEP, record={"loop": outputs})
+    if not run.completed:
+        raise RuntimeError(f"benchmark loop failed: {run.message}")
+    return run
+
+
+def fmu_benchmark_table(fmus_dir, repeats: int = 5) -> list[dict]:
+    """``loop_benchmark`` of a ``flexarm build`` folder: the FMI 2.0 pair at its mesh and at n_e = 8, the FMI 3.0
+    pair and FlexArmLoop.fmu."""
+    d = Path(fmus_dir)
+    pair = (str(d / "FlexArmPlant.fmu"), str(d / "RobustController.fmu"))
+    fmi3 = (str(d / "fmi3" / "FlexArmPlant.fmu"), str(d / "fmi3" / "RobustController.fmu"))
+    return [loop_benchmark(*pair, repeats=repeats), loop_benchmark(*pair, repeats=repeats, n_elements=8),
+            loop_benchmark(*fmi3, repeats=repeats),
+            loop_benchmark(*pair, repeats=repeats, loop_fmu=str(d / "FlexArmLoop.fmu"))]
+
+
 def format_loop_benchmark(result: dict) -> str:
     s, f, rtf = result["per_step_us"], result["fraction"], result["rtf"]
-    in_process = ("" if math.isnan(rtf["in_process"]) else
-                  f"\n  in-process loop (no FMI): real-time factor {rtf['in_process']:.1f}; FMU loop / in-process = "
-                  f"{result['fmu_over_in_process']:.2f}")
-    return (f"closed loop through both FMUs, plant n_e = {result['n_elements']} ({result['geometry']}, "
+    return (f"closed loop through the {result['fmus']}, plant n_e = {result['n_elements']} ({result['geometry']}, "
             f"{result['plant_dof']} coordinates), {result['simulated_s']:g} s at h = 1 ms (median of "
             f"{result['repeats']}): {result['median_wall_s']['fmu']:.2f} s wall, real-time factor {rtf['fmu']:.1f}\n"
             f"  per step {s['fmu']:.0f} us = physics {s['physics']:.0f} us ({100 * f['physics']:.0f} %) + control "
             f"{s['control']:.0f} us ({100 * f['control']:.0f} %) + FMI overhead {s['fmi_overhead']:.0f} us "
-            f"({100 * f['fmi_overhead']:.0f} %)" + in_process)
+            f"({100 * f['fmi_overhead']:.0f} %)\n"
+            f"  in-process loop (same plant model, no FMI): {s['in_process']:.0f} us per step, real-time factor "
+            f"{rtf['in_process']:.1f}; FMU loop / in-process = {result['fmu_over_in_process']:.2f}")
+
+
+def format_benchmark_table(results: list[dict]) -> str:
+    """The table of ``fmu_benchmark_table`` (markdown)."""
+    rows = [f"closed loop per step, paper scenario 13 s at h = 1 ms, Gauss-Seidel, median of {results[0]['repeats']}:",
+            "| FMUs | n_e (coordinates) | FMU loop | physics | control | FMI overhead | in-process | FMU / in-process |",
+            "|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        s = r["per_step_us"]
+        rows.append(f"| {r['fmus']} | {r['n_elements']} ({r['plant_dof']}) | {s['fmu']:.0f} us | {s['physics']:.0f} us | "
+                    f"{s['control']:.0f} us | {s['fmi_overhead']:.0f} us | {s['in_process']:.0f} us | "
+                    f"{r['fmu_over_in_process']:.2f} |")
+    return "\n".join(rows)
 
 
 def _instantiated(fmu: str, directory: str, name: str):

@@ -9,17 +9,15 @@ scored and plotted by the same functions.
 from __future__ import annotations
 
 import numpy as np
-from fmpy import read_model_description
-
 from flexarm.metrics import LoopTrace, tracking_metrics
 from flexarm_fmu import interface
 
-from .master import Component, LoopResult, simulate_system
+from .master import Component, LoopResult, model_description, simulate_system
 
 
 def fmu_links(fmu) -> int:
     """The number of links of a plant or controller FMU of this project, from its model description."""
-    description = read_model_description(str(fmu))
+    description = model_description(str(fmu))
     roles = {c.model_identifier: role for role, c in interface.COMPONENTS.items()}
     role = roles.get(description.coSimulation.modelIdentifier)
     if role is None:
@@ -30,11 +28,12 @@ def fmu_links(fmu) -> int:
 
 def fmu_loop(plant_fmu, controller_fmu, payload_kg: float = 0.0, step: float = 1e-3,
              coupling: str = "gauss-seidel", start_time=None, stop_time=None, plant_start=None,
-             controller_start=None, progress=None, max_wall_s=None) -> LoopResult:
+             controller_start=None, progress=None, max_wall_s=None, pool=None) -> LoopResult:
     """The closed loop through the two FMUs over their DefaultExperiment window (or from ``start_time``, to
     ``stop_time``), the
     plant's ``payload_mass`` set to ``payload_kg``; further start values per component in ``plant_start``,
-    ``controller_start`` ({variable name: value}); ``max_wall_s``: see ``harness.master.simulate_system``."""
+    ``controller_start`` ({variable name: value}); ``max_wall_s``, ``pool`` (loaded instances reused between
+    runs): see ``harness.master.simulate_system``."""
     n = fmu_links(plant_fmu)
     if fmu_links(controller_fmu) != n:
         raise ValueError(f"{plant_fmu} is a {n}-link plant, {controller_fmu} a {fmu_links(controller_fmu)}-link "
@@ -45,7 +44,7 @@ def fmu_loop(plant_fmu, controller_fmu, payload_kg: float = 0.0, step: float = 1
                      if v.signal.causality == "output" and v.signal.type == "Real"] for role in interface.ROLES}
     return simulate_system(components, interface.connections(n), step=step, start_time=start_time, stop_time=stop_time,
                            coupling=coupling, record=record, progress=progress,
-                           max_wall_s=max_wall_s)
+                           max_wall_s=max_wall_s, pool=pool)
 
 
 def loop_trace(run: LoopResult) -> LoopTrace:

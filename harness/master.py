@@ -137,10 +137,27 @@ def unzipped(path) -> str:
     return _UNZIPPED[key]
 
 
+_DESCRIPTIONS: dict[tuple, object] = {}  # FMU file (path, size, mtime) -> its model description, parsed once
+
+
+def model_description(path):
+    """fmpy's ``read_model_description`` of an FMU file, parsed once per process and file version."""
+    status = os.stat(path)
+    key = (os.path.abspath(path), status.st_size, status.st_mtime_ns)
+    if key not in _DESCRIPTIONS:
+        _DESCRIPTIONS[key] = read_model_description(str(path))
+    return _DESCRIPTIONS[key]
+
+
 class _Instance:
-    def __init__(self, component: Component, start_time: float, stop_time: float):
+    """An instantiated FMU in initialisation mode with its start values set (``start``): fresh, or, with
+    ``pooled``, put back to the FMU state it had when it first entered initialisation (``InstancePool``)."""
+
+    def __init__(self, component: Component, start_time: float, stop_time: float, pooled: bool = False):
         self.name = component.name
-        self.description = read_model_description(component.path)
+        self.path = component.path
+        self.window = (start_time, stop_time)
+        self.description = model_description(component.path)
         self.variables = {v.name: v for v in self.description.modelVariables}
         self.fmi3 = self.description.fmiVersion.startswith("3.")  # fmpy's FMU3Slave
         slave_class = FMU3Slave if self.fmi3 else FMU2Slave
@@ -151,20 +168,42 @@ class _Instance:
             self.slave.instantiate(loggingOn=True, logMessage=fmi_log().fmi3_callback(component.name))
         else:
             self.slave.instantiate(loggingOn=True, callbacks=fmi_log().callbacks)
+        self.initial_state = None
         seen = len(fmi_log().messages)
         try:
             if self.fmi3:
-                self._apply_start_values(component.start_values)
-                self.slave.enterInitializationMode(startTime=start_time, stopTime=stop_time)
+                if pooled:
+                    self.slave.enterInitializationMode(startTime=start_time, stopTime=stop_time)
+                    self.initial_state = self.slave.getFMUState()
+                else:
+                    self._apply_start_values(component.start_values)
+                    self.slave.enterInitializationMode(startTime=start_time, stopTime=stop_time)
             else:
                 self.slave.setupExperiment(startTime=start_time, stopTime=stop_time)
-                self._apply_start_values(component.start_values)
-                self.slave.enterInitializationMode()
+                if pooled:
+                    self.slave.enterInitializationMode()
+                    self.initial_state = self.slave.getFMUstate()
+                else:
+                    self._apply_start_values(component.start_values)
+                    self.slave.enterInitializationMode()
         except ValueError:
             self.slave.freeInstance()
             raise
         except FMICallException as exc:
             self.slave.freeInstance()  # not fatal: the instance is still valid and must not leak
+            said = "; ".join(m for _, status, _, m in fmi_log().messages[seen:] if status >= 2)
+            raise ValueError(f"{self.name} refused its start values: {exc}" + (f" ({said})" if said else "")) from exc
+
+    def start(self, start_values: dict):
+        """A pooled instance back to the state saved at its first initialisation, with ``start_values`` set
+        (a fresh one has them already)."""
+        if self.initial_state is None:
+            return
+        seen = len(fmi_log().messages)
+        try:
+            (self.slave.setFMUState if self.fmi3 else self.slave.setFMUstate)(self.initial_state)
+            self._apply_start_values(start_values)
+        except FMICallException as exc:
             said = "; ".join(m for _, status, _, m in fmi_log().messages[seen:] if status >= 2)
             raise ValueError(f"{self.name} refused its start values: {exc}" + (f" ({said})" if said else "")) from exc
 
@@ -192,9 +231,52 @@ class _Instance:
 
     def free(self):
         try:
+            if self.initial_state is not None:
+                (self.slave.freeFMUState if self.fmi3 else self.slave.freeFMUstate)(self.initial_state)
             self.slave.terminate()
         finally:
             self.slave.freeInstance()
+
+
+class InstancePool:
+    """FMU instances kept loaded between co-simulations of one process (``simulate_system(..., pool=)``): each
+    component is instantiated once, initialised once and its FMU state saved there; a later run with the same
+    FMU file, name and window restores that state and sets its start values, instead of loading and
+    initialising the FMU again. A run that fails drops its instances (freed); ``close`` frees the rest."""
+
+    def __init__(self):
+        self._idle: dict[tuple, _Instance] = {}
+
+    def acquire(self, component: Component, start_time: float, stop_time: float) -> _Instance:
+        key = (component.name, os.path.abspath(component.path), start_time, stop_time)
+        instance = self._idle.pop(key, None)
+        if instance is None:
+            instance = _Instance(component, start_time, stop_time, pooled=True)
+        try:
+            instance.start(component.start_values)
+        except Exception:
+            _free_quietly(instance)
+            raise
+        return instance
+
+    def release(self, instance: _Instance, healthy: bool) -> None:
+        key = (instance.name, os.path.abspath(instance.path), *instance.window)
+        if healthy and key not in self._idle:
+            self._idle[key] = instance
+        else:
+            _free_quietly(instance)
+
+    def close(self) -> None:
+        for instance in self._idle.values():
+            _free_quietly(instance)
+        self._idle.clear()
+
+
+def _free_quietly(instance: _Instance) -> None:
+    try:
+        instance.free()
+    except Exception:  # an instance that failed fatally may refuse terminate/free
+        pass
 
 
 _FMI2_TYPES = {"Float64": "Real", "Int32": "Integer"}  # the FMI 3.0 types these FMUs use, by FMI 2.0 name
@@ -284,7 +366,7 @@ _MEASURED_STEPS = (100, 300)
 
 def simulate_system(components: list[Component], connections, step: float = 1e-3, start_time=None,
                     stop_time=None, coupling: str = "gauss-seidel", record=None, progress=None,
-                    max_wall_s: float | None = None) -> LoopResult:
+                    max_wall_s: float | None = None, pool: InstancePool | None = None) -> LoopResult:
     """Co-simulate ``components`` (visited in this order) coupled by ``connections`` =
     [(source component, output, target component, input), ...] with a fixed communication ``step``.
 
@@ -294,12 +376,13 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
     called every 1000 steps. A failing call (status discard, error or fatal) ends the run with
     ``completed`` False, the rows before it kept and ``message`` naming the component, function and time;
     so does running longer than ``max_wall_s`` (default: from WALL_LIMIT_S and the measured step cost, see
-    WALL_LIMIT_S).
+    WALL_LIMIT_S). ``pool``: take the instances from it and give them back (``InstancePool``) instead of
+    loading and freeing them.
     """
     check_coupling(coupling)
     if not (isinstance(step, (int, float)) and math.isfinite(step) and step > 0):
         raise ValueError(f"communication step = {step!r} s must be a positive number")
-    experiment = read_model_description(components[0].path).defaultExperiment
+    experiment = model_description(components[0].path).defaultExperiment
     start_time = float(experiment.startTime if start_time is None else start_time)
     stop_time = float(experiment.stopTime if stop_time is None else stop_time)
     n_steps = int(round((stop_time - start_time) / step))
@@ -310,9 +393,11 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
         for source, output, target, input_ in connections:
             record.setdefault(source, []).append(output)
     instances = {}
+    healthy = False
     try:
         for component in components:
-            instances[component.name] = _Instance(component, start_time, stop_time)
+            instances[component.name] = (_Instance(component, start_time, stop_time) if pool is None
+                                         else pool.acquire(component, start_time, stop_time))
         order = [instances[c.name] for c in components]
         for name in list(record) + [c[0] for c in connections] + [c[2] for c in connections]:
             if name not in instances:
@@ -400,12 +485,13 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
             completed, message = False, f"{exc} at t = {start_time + k * step:.6g} s"
             kept = k + 1 if exc.function == "fmi2DoStep" else k  # a failed exchange leaves row k incomplete
         wall = _time.perf_counter() - wall
+        healthy = completed
     finally:
         for instance in instances.values():
-            try:
-                instance.free()
-            except Exception:  # an instance that failed fatally may refuse terminate/free
-                pass
+            if pool is None:
+                _free_quietly(instance)
+            else:
+                pool.release(instance, healthy)
     dtype = [("time", float)] + [(name, float) for _, _, name in columns]
     result = unstructured_to_structured(rows[:kept], dtype=np.dtype(dtype))
     return LoopResult(result, completed, stop_time, message, wall, list(fmi_log().messages))

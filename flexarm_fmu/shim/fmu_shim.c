@@ -23,9 +23,12 @@
  *      host of another X.Y than the build's (whose ABI the wrapper was compiled against: refused before the
  *      wrapper is loaded), a module the slave needs that the host's Python lacks (pythonfmu's fatal
  *      ImportError traceback is replaced by one line naming the module and what to install).
+ *   6. serves fmi2GetReal of computed outputs and fmi2SetReal of inputs from the slave's own arrays when the
+ *      slave allows it, without entering Python (fast_exchange.h): most of a co-simulation step's calls.
  */
 #include "shim_python.h"
 #include "fmi2Functions.h"
+#include "fast_exchange.h"
 
 typedef struct {
     fmi2Component real;
@@ -38,6 +41,8 @@ typedef struct {
     char missing[128];                 /* the module whose import failed while instantiating ("": none) */
     char name[256];                    /* instance name, for the shim's own log lines */
     StateSet states;                   /* the FMU state handles this instance created and has not freed */
+    FastExchange fx;                   /* the slave's Real inputs and outputs (fast_exchange.h; item 6) */
+    int fx_seen;                       /* the slave published its block (once per slave) */
 } W;
 
 static void shim_logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Status st, fmi2String cat,
@@ -46,6 +51,10 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Statu
     if (st > w->worst) w->worst = st;
     char buf[8192];
     va_list ap; va_start(ap, msg); vsnprintf(buf, sizeof buf, msg ? msg : "", ap); va_end(ap);
+    if (cat && !strcmp(cat, FX_CATEGORY)) {  /* the slave's block (item 6): never passed on */
+        if (!w->fx_seen) { w->fx_seen = 1; fx_adopt(&w->fx, buf); }
+        return;
+    }
     const char *missing = w->instantiating && st == fmi2Fatal ? strstr(buf, "No module named '") : NULL;
     if (missing) {                     /* said once, as an fmi2Error, by fmi2Instantiate (item 5) */
         missing += strlen("No module named '");
@@ -75,6 +84,11 @@ static fmi2Status refuse(W *w, const char *fmt, ...) {
 #define FWDA(name, T)                                                                          \
     FWDC(name, (fmi2Component c, const fmi2ValueReference vr[], size_t n, T v[]), (R, vr, n, v), \
          if (NULLS(n, vr, v)) return refuse(w, #name ": NULL value reference or value array for %zu variables", n);)
+/* fmi2GetReal / fmi2SetReal: served from the slave's block where it allows (item 6) */
+#define FWDR(name, T, fast)                                                                    \
+    FWDC(name, (fmi2Component c, const fmi2ValueReference vr[], size_t n, T v[]), (R, vr, n, v), \
+         if (NULLS(n, vr, v)) return refuse(w, #name ": NULL value reference or value array for %zu variables", n); \
+         if (fast(&w->fx, vr, n, v)) return fmi2OK;)
 #define R ((W *)c)->real
 #include "fmi2_names.h"
 #include "shim_api.h"                      /* FWDC, FWD and the FMU state functions (item 3) */
@@ -153,12 +167,12 @@ FWD(fmi2SetupExperiment, (fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Rea
 FWD(fmi2EnterInitializationMode, (fmi2Component c), (R))
 FWD(fmi2ExitInitializationMode, (fmi2Component c), (R))
 FWD(fmi2Terminate, (fmi2Component c), (R))
-FWD(fmi2Reset, (fmi2Component c), (R))
-FWDA(fmi2GetReal, fmi2Real)
+FWDC(fmi2Reset, (fmi2Component c), (R), w->fx.header = NULL; w->fx_seen = 0;)  /* a new slave publishes anew */
+FWDR(fmi2GetReal, fmi2Real, fx_get)
 FWDA(fmi2GetInteger, fmi2Integer)
 FWDA(fmi2GetBoolean, fmi2Boolean)
 FWDA(fmi2GetString, fmi2String)
-FWDA(fmi2SetReal, const fmi2Real)
+FWDR(fmi2SetReal, const fmi2Real, fx_set)
 FWDA(fmi2SetInteger, const fmi2Integer)
 FWDA(fmi2SetBoolean, const fmi2Boolean)
 FWDA(fmi2SetString, const fmi2String)

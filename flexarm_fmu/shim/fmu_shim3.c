@@ -38,11 +38,14 @@
  *      line names the exception and instantiation returns NULL.
  *   7. hands fmi3EnterInitializationMode's startTime to the slave (pythonfmu3 drops it) through fmi3SetFloat64
  *      of START_TIME_VR just before, so the FMU runs from the master's start time as the FMI 2.0 one does.
+ *   8. serves fmi3GetFloat64 of computed outputs and fmi3SetFloat64 of inputs from the slave's own arrays when
+ *      the slave allows it, without entering Python (fast_exchange.h): most of a co-simulation step's calls.
  *   A log message without text only counts for the call's status: the slave's fmi3Error for a refusal it
  *   explained before (not passed on).
  */
 #include "shim_python.h"
 #include "fmi3Functions.h"
+#include "fast_exchange.h"
 
 typedef struct {
     fmi3Instance real;
@@ -52,11 +55,17 @@ typedef struct {
     int dead;                          /* a call returned fmi3Fatal: pythonfmu3 already released the Python objects */
     int logging_on;                    /* the host's fmi3Instantiate / fmi3SetDebugLogging choice */
     StateSet states;                   /* the FMU state handles this instance created and has not freed */
+    FastExchange fx;                   /* the slave's Float64 inputs and outputs (fast_exchange.h; item 8) */
+    int fx_seen;                       /* the slave published its block (once per slave) */
 } W;
 
 static void shim_logger(fmi3InstanceEnvironment env, fmi3Status st, fmi3String cat, fmi3String msg) {
     W *w = (W *)env;
     if (st > w->worst) w->worst = st;
+    if (cat && !strcmp(cat, FX_CATEGORY)) {  /* the slave's block (item 8): never passed on */
+        if (!w->fx_seen && msg) { w->fx_seen = 1; fx_adopt(&w->fx, msg); }
+        return;
+    }
     if (!msg || !msg[0]) return;       /* no text: the status of a refusal the slave explained before */
     if (!w->log || (!w->logging_on && st < fmi3Warning)) return;
     w->log(w->env, st, cat, msg ? msg : "");
@@ -92,8 +101,13 @@ static int uses_start_time_vr(const fmi3ValueReference vr[], size_t nvr) {
          (R, vr, nvr, v, nv), CHECK_VALUES(fmi3Get##T))                                               \
     FWDC(fmi3Set##T, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3##T v[], size_t nv), \
          (R, vr, nvr, v, nv), CHECK_VALUES(fmi3Set##T))
-#define VALUE_TYPES_FORWARDED(X) X(Float64) X(Int32) X(Int64) X(UInt64) X(Boolean) X(String)
+#define VALUE_TYPES_FORWARDED(X) X(Int32) X(Int64) X(UInt64) X(Boolean) X(String)
 VALUE_TYPES_FORWARDED(FWD_VALUES)
+/* Float64: served from the slave's block where it allows (item 8) */
+FWDC(fmi3GetFloat64, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[], size_t nv),
+     (R, vr, nvr, v, nv), CHECK_VALUES(fmi3GetFloat64) if (fx_get(&w->fx, vr, nvr, v)) return fmi3OK;)
+FWDC(fmi3SetFloat64, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 v[], size_t nv),
+     (R, vr, nvr, v, nv), CHECK_VALUES(fmi3SetFloat64) if (fx_set(&w->fx, vr, nvr, v)) return fmi3OK;)
 
 /* Import the slave module the way the wrapper is about to (its name in <resources>/slavemodule.txt, the
  * resources folder on sys.path): NULL when it imports (it stays in sys.modules for the wrapper), else the
@@ -234,7 +248,7 @@ FWD(fmi3EnterConfigurationMode, (fmi3Instance c), (R))
 FWD(fmi3ExitConfigurationMode, (fmi3Instance c), (R))
 FWD(fmi3EnterStepMode, (fmi3Instance c), (R))
 FWD(fmi3Terminate, (fmi3Instance c), (R))
-FWD(fmi3Reset, (fmi3Instance c), (R))
+FWDC(fmi3Reset, (fmi3Instance c), (R), w->fx.header = NULL; w->fx_seen = 0;)  /* a new slave publishes anew */
 FWDC(fmi3DoStep, (fmi3Instance c, fmi3Float64 t, fmi3Float64 h, fmi3Boolean nsp, fmi3Boolean *event,
                   fmi3Boolean *terminate, fmi3Boolean *early, fmi3Float64 *last), (R, t, h, nsp, event, terminate, early, last),
      if (!event || !terminate || !early || !last)

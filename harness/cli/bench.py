@@ -37,10 +37,11 @@ def register(commands) -> None:
     envelope.add_argument("--workers", type=options.positive_int, default=1,
                           help="cases run in parallel, one process each (default 1)")
     mode("reduction", bench_reduction, "what the reduced inversion model costs and misses against the nodal one")
-    fmu = mode("fmu", bench_fmu, "the closed loop through the FMUs: per step, and where the time goes", repeats=5,
+    fmu = mode("fmu", bench_fmu, "the closed loop through the FMUs against the in-process loop: the FMI 2.0 pair "
+               "(built mesh and n_e = 8), the FMI 3.0 pair and FlexArmLoop.fmu, and where the time goes", repeats=5,
                fmus=True)
     fmu.add_argument("--elements", type=options.positive_int, metavar="N",
-                     help="the plant FMU's n_elements (default: as built)")
+                     help="only the FMI 2.0 pair, with the plant FMU's n_elements set to N")
     mode("portable", bench_portable, "portable FMUs (built here from the cache) against the lean ones", repeats=5,
          fmus=True)
     leak = mode("leak", bench_leak, "resident memory over instantiate/step/free cycles in one process", fmus=True)
@@ -133,10 +134,16 @@ def bench_reduction(args) -> int:
 
 
 def bench_fmu(args) -> int:
-    from harness.bench import format_loop_benchmark, loop_benchmark
+    from harness.bench import (format_benchmark_table, format_loop_benchmark, fmu_benchmark_table,
+                               loop_benchmark)
 
-    result = loop_benchmark(*options.fmus(args), repeats=args.repeats, n_elements=args.elements)
-    print(json.dumps(result) if args.json else format_loop_benchmark(result))
+    fmus = options.fmus(args)
+    if args.elements is not None:
+        result = loop_benchmark(*fmus, repeats=args.repeats, n_elements=args.elements)
+        print(json.dumps(result) if args.json else format_loop_benchmark(result))
+        return 0
+    results = fmu_benchmark_table(Path(fmus[0]).parent, repeats=args.repeats)
+    print(json.dumps(results) if args.json else format_benchmark_table(results))
     return 0
 
 
@@ -172,7 +179,9 @@ def bench_batch(args) -> int:
     result = batch_benchmark(*options.fmus(args), n_runs=args.runs)
     print(json.dumps(result) if args.json else
           f"{result['n_runs']} co-simulations through the FMUs on Dask (median of {result['repeats']}): 1 worker "
-          f"{result['wall_s'][1]:.1f} s, 2 workers {result['wall_s'][2]:.1f} s, speed-up {result['ratio']:.2f}")
+          f"{result['wall_s'][1]:.1f} s, 2 workers {result['wall_s'][2]:.1f} s, speed-up {result['ratio']:.2f}\n"
+          f"per case on 1 worker: through the FMUs {result['per_case_s']['fmu']:.2f} s, in process "
+          f"{result['per_case_s']['inprocess']:.2f} s, FMUs / in process = {result['fmu_over_inprocess']:.2f}")
     return 0
 
 

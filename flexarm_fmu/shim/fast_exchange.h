@@ -1,0 +1,79 @@
+/* fast_exchange.h - Real inputs and outputs served by the shims themselves, without entering Python.
+ *
+ * A co-simulation step of these FMUs is a read of every output, a write of every input and a doStep per FMU.
+ * Reads of outputs that are already computed and writes of inputs that only store a value need no Python: the
+ * slave (flexarm_fmu.glue.FastExchange) publishes a block of its own memory, and the shim answers such calls
+ * from it. The block is three arrays of the slave, kept alive by it:
+ *   header  int64[FX_HEADER + 2 n_vr]: the fields below, then the input slot and the output slot of each value
+ *           reference 0 .. n_vr-1 (-1: not a Real input / output, or not served here);
+ *   inputs  float64: the slave's input slots themselves;
+ *   outputs float64: the outputs as the slave last published them.
+ * The slave says when the shim may serve: get_ready (the outputs are current and reading them has no side
+ * effect) and set_ready (writing an input only stores it); it sets both at the end of each call it handles
+ * (Python), so they follow its FMI state machine. A write the shim serves counts `generation` up (the slave
+ * compares it with the generation its outputs were computed at), sets `watched_set` if it writes `watched_vr`,
+ * and, with set_clears_get (outputs that depend on the inputs), clears get_ready. Anything else (another
+ * variable, a mode the flags do not allow, a value reference out of range) goes to the slave as before.
+ *
+ * The address comes in a log message of category FX_CATEGORY from the slave (its first), which the shim's
+ * logger takes out of the stream; the header must carry FX_MAGIC and its own address. The block is dropped at
+ * fmi2Reset / fmi3Reset (the wrapper then makes a new slave, which publishes its own) and never used after an
+ * instance turned fatal or was freed. */
+#ifndef FLEXARM_FAST_EXCHANGE_H
+#define FLEXARM_FAST_EXCHANGE_H
+
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define FX_CATEGORY "flexarmFastExchange"
+#define FX_MAGIC 0x31756d6678656c66LL   /* "flexfmu1", little-endian */
+enum { FX_MAGIC_FIELD, FX_SELF, FX_GET_READY, FX_SET_READY, FX_SET_CLEARS_GET, FX_GENERATION, FX_WATCHED_VR,
+       FX_WATCHED_SET, FX_N_VR, FX_HEADER };
+
+typedef struct {
+    int64_t *header;
+    double *inputs;
+    double *outputs;
+} FastExchange;
+
+/* the block of the message "<header> <inputs> <outputs>" (hexadecimal addresses); 0 if it does not check out */
+static int fx_adopt(FastExchange *fx, const char *msg) {
+    unsigned long long h = 0, in = 0, out = 0;
+    if (sscanf(msg, "%llx %llx %llx", &h, &in, &out) != 3 || !h || !in || !out) return 0;
+    int64_t *header = (int64_t *)(uintptr_t)h;
+    if (header[FX_MAGIC_FIELD] != FX_MAGIC || (uint64_t)header[FX_SELF] != h || header[FX_N_VR] < 0) return 0;
+    fx->header = header;
+    fx->inputs = (double *)(uintptr_t)in;
+    fx->outputs = (double *)(uintptr_t)out;
+    return 1;
+}
+
+/* 1 if the outputs of vr[0..n-1] were copied to values from the block */
+static int fx_get(const FastExchange *fx, const unsigned int vr[], size_t n, double values[]) {
+    const int64_t *h = fx->header;
+    if (!h || !h[FX_GET_READY]) return 0;
+    const int64_t n_vr = h[FX_N_VR], *slot = h + FX_HEADER + n_vr;
+    for (size_t i = 0; i < n; i++)
+        if (vr[i] >= (uint64_t)n_vr || slot[vr[i]] < 0) return 0;
+    for (size_t i = 0; i < n; i++) values[i] = fx->outputs[slot[vr[i]]];
+    return 1;
+}
+
+/* 1 if the inputs vr[0..n-1] were stored from values in the block */
+static int fx_set(const FastExchange *fx, const unsigned int vr[], size_t n, const double values[]) {
+    int64_t *h = fx->header;
+    if (!h || !h[FX_SET_READY]) return 0;
+    const int64_t n_vr = h[FX_N_VR], *slot = h + FX_HEADER;
+    for (size_t i = 0; i < n; i++)
+        if (vr[i] >= (uint64_t)n_vr || slot[vr[i]] < 0) return 0;
+    for (size_t i = 0; i < n; i++) {
+        fx->inputs[slot[vr[i]]] = values[i];
+        if ((int64_t)vr[i] == h[FX_WATCHED_VR]) h[FX_WATCHED_SET] = 1;
+    }
+    h[FX_GENERATION] += 1;
+    if (h[FX_SET_CLEARS_GET]) h[FX_GET_READY] = 0;
+    return 1;
+}
+
+#endif
