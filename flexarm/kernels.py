@@ -423,16 +423,11 @@ def _frames(q, lengths, tip_w, tip_s, h_tip, quadratic, origins, angles):
 
 
 @numba.njit(cache=True)
-def _plant_outputs(q, qd, lengths, tip_w, tip_s, h_tip, quadratic, gamma, tip_w_map, out):
-    """Everything the plant reports at (q, qd) in one pass, into ``out`` (4 n + 2): the joint angles and rates,
-    the exact tip (``_frames``), the modified joint angles y = q_r + Gamma q_f (Eq. 1) and the tip deflections."""
-    n = lengths.shape[0]
-    origins = np.empty((1, n + 1, 2))
-    angles = np.empty((1, n))
-    _frames(q.reshape(1, q.shape[0]), lengths, tip_w, tip_s, h_tip, quadratic, origins, angles)
-    out[2 * n] = origins[0, n, 0]
-    out[2 * n + 1] = origins[0, n, 1]
-    m = gamma.shape[1]
+def _plant_outputs(q, qd, gamma, tip_w_map, out):
+    """What the plant reports at (q, qd) but the tip, in one pass, into ``out`` (4 n + 2): the joint angles and
+    rates, the modified joint angles y = q_r + Gamma q_f (Eq. 1) and the tip deflections; the tip's two slots
+    (2 n, 2 n + 1) are left to ``_frames``."""
+    n, m = gamma.shape
     for i in range(n):
         out[i] = q[i]
         out[n + i] = qd[i]

@@ -18,6 +18,11 @@ is allowed in the current mode (:data:`ALLOWED`), runs the slave's hook, and tur
 fmi2Error log line naming the FMI function. The libpython shim (``shim/fmu_shim.c``) makes the call return the
 worst status logged during it. A refused call changes nothing: the instance stays usable.
 
+Fast exchange. The libpython shims serve fmi2GetReal of current outputs and fmi2SetReal of inputs from the
+slave's own arrays without entering Python (:class:`FastExchange`, ``shim/fast_exchange.h``): after every call
+the slave handles, :func:`fmi_call` publishes which of them the shim may serve until the next one (the
+slave's ``_published_outputs`` hook and its mode), so the state machine and every refusal stay the slave's.
+
 Modes (FMI 2.0 section 4.2.4, co-simulation): ``instantiated`` -> (fmi2EnterInitializationMode)
 ``initialisation`` -> (fmi2ExitInitializationMode) ``step`` -> (fmi2Terminate) ``terminated``; a failed
 initialisation leaves the instance in ``error`` (fmi2Reset, fmi2SetFMUstate or fmi2FreeInstance get it out).

@@ -349,9 +349,9 @@ class _Writer:
 def _fmi3_do_step(slave):
     """fmi3DoStep called like fmi2DoStep(component, t, h, noSetFMUStatePriorToCurrentPoint)."""
     do_step = slave.dll.fmi3DoStep
-    flags = [fmi3Boolean() for _ in range(3)]
-    last = fmi3Float64()
-    return lambda component, t, h, no_set: do_step(component, t, h, fmi3Boolean(True), *map(byref, flags), byref(last))
+    outputs = [byref(fmi3Boolean()) for _ in range(3)] + [byref(fmi3Float64())]  # made once: a step's calls reuse them
+    no_set_prior = fmi3Boolean(True)
+    return lambda component, t, h, no_set: do_step(component, t, h, no_set_prior, *outputs)
 
 
 # Wall-clock limit of a co-simulation, so that an FMU whose physics crawls ends the run instead of hanging it:

@@ -96,4 +96,17 @@ def test_in_process_engine_is_the_fmu_loop(fmu_pair):
         np.testing.assert_allclose(fmu["max_tip_deflection_m"], local["max_tip_deflection_m"], rtol=1e-14)
     with pytest.raises(ValueError, match="engine"):
         run_batch(plant, controller, cases, engine="gpu")
+
+
+def test_in_process_engine_is_the_fmu_loop_on_the_default_build(default_fmus):
+    """The same on the default build (quadratic geometry, whose tip is where rounding could differ: the plant
+    FMU's tip output and the in-process metrics' tip are one compiled function), with the instance pool a batch
+    worker uses: identical to the last bit."""
+    plant, controller = (str(default_fmus[role]["path"]) for role in ("plant", "controller"))
+    case = {"payload_mass": 1.3, "youngs_modulus": 2.1e11 * 0.97, "density": 7800 * 1.04, "stop_time": 0.5}
+    for _ in range(2):  # the second through the pooled instances of the first
+        fmu, local = (run_case(plant, controller, case, engine=e) for e in ("fmu", "inprocess"))
+        assert fmu["status"] == local["status"] == "ok", (fmu.get("error"), local.get("error"))
+        for key in ("tip_error_max_m", "tip_error_rms_m", "joint_error_max_rad"):
+            assert np.array_equal(fmu[key], local[key]), (key, fmu[key], local[key])
     assert "varies only" in run_case(plant, controller, {"length": 2.0}, engine="inprocess")["error"]
