@@ -1,10 +1,11 @@
 """Compiled kernels of the floating-frame FEM dynamics (``flexarm.model`` docstring: Eqs. 1, 2, 4, 5).
 
 One evaluation of M, V and g (``compute_all_terms``) is a single pass over the links, each link in three
-steps: its body terms (``_link_body``), their scatter through the chain Jacobians into M, V, g
-(``_scatter_link``, with ``_bending_forces``), and the frame of the next link (``_next_frame``). Each link
-touches only the columns its frame depends on (earlier joints and the coordinates of earlier tips), so the
-cost is O(n^2 + n * n_link_dof^2) for the nodal model.
+steps written out in one function (its body terms, their scatter through the chain Jacobians into M, V, g with
+the bending forces, and the frame of the next link): numba calls separate compiled functions without inlining
+them, and as four functions the same steps made the integrator's step 12-22 % slower. Each link touches only
+the columns its frame depends on (earlier joints and the coordinates of earlier tips), so the cost is
+O(n^2 + n * n_link_dof^2) for the nodal model.
 
 Workspace (Pinocchio's Data): ``new_workspace`` allocates the outputs M, V, G and the kernel's scratch once;
 an algorithm that evaluates the terms many times (the integrator's Newton loop) allocates it once per call.
@@ -144,186 +145,6 @@ def _foreshortening_terms(i, f0, q, qd, thetad, h_mass, h_moment, virtual_shape,
 
 
 @numba.njit(cache=True)
-def _link_body(i, f0, q, qd, thetad, first_moment, j0, sbar, mff, quadratic, h_mass, h_moment, virtual_shape,
-               virtual_h, M, mq, hq, row, hf, bq, bqd):
-    """Shape integrals of link i at its coordinates (starting at f0): fills mq = M_ff q_f and returns (S_x, S_y,
-    S_y', q_f'^T M_ff q_f, J, and the quadratic geometry's S_x', velocity part of S_x'' and h_theta
-    addition); the quadratic geometry also fills hq, row, hf and the link's elastic block of M
-    (``_foreshortening_terms``)."""
-    me = sbar.shape[1]
-    sy = 0.0
-    syd = 0.0
-    qmq = 0.0
-    qdmq = 0.0
-    for k in range(me):
-        sy += sbar[i, k] * q[f0 + k]
-        syd += sbar[i, k] * qd[f0 + k]
-        acc = 0.0
-        for l in range(me):
-            acc += mff[i, k, l] * q[f0 + l]
-        mq[k] = acc
-        qmq += q[f0 + k] * acc
-        qdmq += qd[f0 + k] * acc
-    sx = first_moment[i]
-    jth = j0[i] + qmq
-    sxd = 0.0
-    sxdd = 0.0
-    hth = 0.0
-    if quadratic:
-        # Exact kinetic energy of the mass points p(x) = (x + u, w), u = -1/2 q^T H(x) q: what it adds to the
-        # linear terms (``flexarm.model`` docstring, "Quadratic geometry").
-        sx_add, sxd, sxdd, j_add, hth = _foreshortening_terms(i, f0, q, qd, thetad, h_mass, h_moment,
-                                                              virtual_shape, virtual_h, M, hq, row, hf, bq, bqd)
-        sx += sx_add
-        jth += j_add
-    return sx, sy, syd, qdmq, jth, sxd, sxdd, hth
-
-
-@numba.njit(cache=True)
-def _scatter_link(i, f0, c, s, thetad, sx, sy, syd, qdmq, jth, sxd, sxdd, hth, gam0, gam1, gth, mass, sbar, sxb,
-                  mff, gravity, quadratic, mq, hq, row, hf, jo, jt, active, na, M, V, G):
-    """Link i's body generalized forces M_i gamma_i + h_i and gravity forces, and its body mass matrix, mapped
-    through the chain Jacobians jo, jt (active columns ``active[:na]``) into M, V and G: M += J_i^T M_i J_i,
-    V += J_i^T (M_i gamma_i + h_i), G -= J_i^T Q_i."""
-    me = sbar.shape[1]
-    rs0 = c * sx - s * sy  # R S (world first moment)
-    rs1 = s * sx + c * sy
-    ers0 = -rs1  # E R S
-    ers1 = rs0
-    rey0 = -s  # R e_y
-    rey1 = c
-    m = mass[i]
-    # Body generalized forces M_i gamma_i + h_i (origin, angle, elastic) and gravity forces Q_i.
-    fo0 = m * gam0 - thetad * thetad * rs0 + 2.0 * thetad * syd * (-c)
-    fo1 = m * gam1 - thetad * thetad * rs1 + 2.0 * thetad * syd * (-s)
-    fth = ers0 * gam0 + ers1 * gam1 + 2.0 * thetad * qdmq
-    rey_gam = rey0 * gam0 + rey1 * gam1
-    qo0 = m * gravity[0]
-    qo1 = m * gravity[1]
-    qth = gravity[0] * ers0 + gravity[1] * ers1
-    rey_g = gravity[0] * rey0 + gravity[1] * rey1
-    rex_gam = 0.0
-    rex_g = 0.0
-    if quadratic:  # h_o += 2 theta' S_x' E R e_x + S_x'' R e_x, and M_i gamma_i of the angle's gth
-        fo0 += 2.0 * thetad * sxd * (-s) + sxdd * c + ers0 * gth
-        fo1 += 2.0 * thetad * sxd * c + sxdd * s + ers1 * gth
-        fth += hth + jth * gth
-        rex_gam = c * gam0 + s * gam1
-        rex_g = c * gravity[0] + s * gravity[1]
-    for ia in range(na):
-        a = active[ia]
-        ja0 = jo[0, a]
-        ja1 = jo[1, a]
-        jta = jt[a]
-        V[a] += ja0 * fo0 + ja1 * fo1 + jta * fth
-        G[a] -= ja0 * qo0 + ja1 * qo1 + jta * qth
-        for ib in range(na):
-            b = active[ib]
-            M[a, b] += (m * (ja0 * jo[0, b] + ja1 * jo[1, b]) + ers0 * (ja0 * jt[b] + jta * jo[0, b])
-                        + ers1 * (ja1 * jt[b] + jta * jo[1, b]) + jth * jta * jt[b])
-        proj = ja0 * rey0 + ja1 * rey1
-        for k in range(me):
-            cpl = proj * sbar[i, k] + jta * sxb[i, k]
-            M[a, f0 + k] += cpl
-            M[f0 + k, a] += cpl
-        if quadratic:  # the origin-elastic block dS/dq has the axial row -hq^T
-            projx = ja0 * c + ja1 * s
-            for k in range(me):
-                cpl = jta * row[k] - projx * hq[k]
-                M[a, f0 + k] += cpl
-                M[f0 + k, a] += cpl
-    for k in range(me):
-        V[f0 + k] += sbar[i, k] * rey_gam - thetad * thetad * mq[k]
-        G[f0 + k] -= sbar[i, k] * rey_g
-        for l in range(me):
-            M[f0 + k, f0 + l] += mff[i, k, l]
-    if quadratic:  # includes the centrifugal stiffening theta'^2 sum m x H q; axial parts of M_of^T gamma, g
-        for k in range(me):
-            V[f0 + k] += hf[k] - hq[k] * rex_gam + (sxb[i, k] + row[k]) * gth
-            G[f0 + k] += hq[k] * rex_g
-
-
-@numba.njit(cache=True)
-def _bending_forces(i, f0, q, bending_weight, bending_slope, bending_curvature, G):
-    """The quadratic geometry's d/dq of 1/2 int EI w''^2 w'^2 for link i, added to G."""
-    me = bending_slope.shape[2]
-    for b in range(bending_weight.shape[1]):
-        ws = 0.0
-        wc = 0.0
-        for k in range(me):
-            ws += bending_slope[i, b, k] * q[f0 + k]
-            wc += bending_curvature[i, b, k] * q[f0 + k]
-        e = bending_weight[i, b] * wc * ws
-        for k in range(me):
-            G[f0 + k] += e * (ws * bending_curvature[i, b, k] + wc * bending_slope[i, b, k])
-
-
-@numba.njit(cache=True)
-def _next_frame(i, f0, q, qd, c, s, theta, thetad, gam0, gam1, gth, lengths, tip_w, tip_s, h_tip, quadratic, htq,
-                spare, jo, jt, active, na):
-    """Frame of link i+1: origin at the deformed tip of link i, angle turned by its tip slope. Updates the chain
-    Jacobians jo, jt and the active columns; returns (theta, theta', gamma_o (2), gth, na) of the new frame.
-    Only the coordinates with a non-zero tip weight enter (the tip node's two for the nodal linear model)."""
-    me = tip_w.shape[1]
-    rey0 = -s  # R e_y
-    rey1 = c
-    wt = 0.0
-    wtd = 0.0
-    slope = 0.0
-    sloped = 0.0
-    for k in range(me):
-        if tip_w[i, k] != 0.0:
-            wt += tip_w[i, k] * q[f0 + k]
-            wtd += tip_w[i, k] * qd[f0 + k]
-        if tip_s[i, k] != 0.0:
-            slope += tip_s[i, k] * q[f0 + k]
-            sloped += tip_s[i, k] * qd[f0 + k]
-    ux = lengths[i]
-    if quadratic:  # foreshortened tip: x = L - 1/2 q^T H(L) q, rate uxd, velocity part of x'' uxdd
-        qhtq, qdhtq, qdhtqd = _forms(h_tip[i], q, qd, f0, htq, spare)
-        uxd = -qdhtq
-        uxdd = -qdhtqd
-        ux -= 0.5 * qhtq
-    rd0 = c * ux - s * wt
-    rd1 = s * ux + c * wt
-    for ia in range(na):
-        a = active[ia]
-        jo[0, a] += -rd1 * jt[a]
-        jo[1, a] += rd0 * jt[a]
-    gam0 += -thetad * thetad * rd0 + 2.0 * thetad * wtd * (-c)
-    gam1 += -thetad * thetad * rd1 + 2.0 * thetad * wtd * (-s)
-    if quadratic:
-        gam0 += 2.0 * thetad * uxd * (-s) + uxdd * c - rd1 * gth
-        gam1 += 2.0 * thetad * uxd * c + uxdd * s + rd0 * gth
-        # Joint i+1 turns with the tip tangent of the foreshortened link, (1 + u'(L), w'(L)) =
-        # (1 - s^2/2, s): angle phi(s) = atan2(s, 1 - s^2/2), so phi' = phi_s s', phi'' = phi_s s'' + phi_ss s'^2.
-        quartic = 1.0 + 0.25 * slope**4
-        phi_s = (1.0 + 0.5 * slope * slope) / quartic
-        phi_ss = slope * (1.0 - slope * slope - 0.25 * slope**4) / (quartic * quartic)
-    for k in range(me):
-        axial = quadratic and htq[k] != 0.0
-        if tip_w[i, k] != 0.0 or tip_s[i, k] != 0.0 or axial:
-            col = f0 + k
-            if tip_w[i, k] != 0.0:
-                jo[0, col] += rey0 * tip_w[i, k]
-                jo[1, col] += rey1 * tip_w[i, k]
-            if axial:
-                jo[0, col] -= c * htq[k]
-                jo[1, col] -= s * htq[k]
-            jt[col] = tip_s[i, k] * phi_s if quadratic else tip_s[i, k]
-            active[na] = col
-            na += 1
-    if quadratic:
-        theta += np.arctan2(slope, 1.0 - 0.5 * slope * slope)
-        thetad += phi_s * sloped
-        gth += phi_ss * sloped * sloped
-    else:
-        theta += slope
-        thetad += sloped
-    return theta, thetad, gam0, gam1, gth, na
-
-
-@numba.njit(cache=True)
 def compute_all_terms(q, qd, lengths, mass, first_moment, j0, sbar, sxb, mff, tip_w, tip_s, h_tip, h_mass,
                       h_moment, virtual_shape, virtual_h, quadratic, bending_weight, bending_slope, bending_curvature,
                       gravity, motor, M, V, G, jo, jt, scratch, active):
@@ -356,18 +177,150 @@ def compute_all_terms(q, qd, lengths, mass, first_moment, j0, sbar, sxb, mff, ti
         c = np.cos(theta)
         s = np.sin(theta)
         f0 = n + i * me
-        sx, sy, syd, qdmq, jth, sxd, sxdd, hth = _link_body(i, f0, q, qd, thetad, first_moment, j0, sbar, mff,
-                                                           quadratic, h_mass, h_moment, virtual_shape, virtual_h,
-                                                           M, mq, hq, row, hf, scratch[4], scratch[5])
-        _scatter_link(i, f0, c, s, thetad, sx, sy, syd, qdmq, jth, sxd, sxdd, hth, gam0, gam1, gth, mass, sbar, sxb,
-                      mff, gravity, quadratic, mq, hq, row, hf, jo, jt, active, na, M, V, G)
+        sy = 0.0
+        syd = 0.0
+        qmq = 0.0
+        qdmq = 0.0
+        for k in range(me):
+            sy += sbar[i, k] * q[f0 + k]
+            syd += sbar[i, k] * qd[f0 + k]
+            acc = 0.0
+            for l in range(me):
+                acc += mff[i, k, l] * q[f0 + l]
+            mq[k] = acc
+            qmq += q[f0 + k] * acc
+            qdmq += qd[f0 + k] * acc
+        sx = first_moment[i]
+        jth = j0[i] + qmq
         if quadratic:
-            _bending_forces(i, f0, q, bending_weight, bending_slope, bending_curvature, G)
+            # Exact kinetic energy of the mass points p(x) = (x + u, w), u = -1/2 q^T H(x) q: what it adds to the
+            # linear terms (module docstring, "Quadratic geometry").
+            sx_add, sxd, sxdd, j_add, hth = _foreshortening_terms(i, f0, q, qd, thetad, h_mass, h_moment,
+                                                                  virtual_shape, virtual_h, M, hq, row, hf,
+                                                                  scratch[4], scratch[5])
+            sx += sx_add
+            jth += j_add
+        rs0 = c * sx - s * sy  # R S (world first moment)
+        rs1 = s * sx + c * sy
+        ers0 = -rs1  # E R S
+        ers1 = rs0
+        rey0 = -s  # R e_y
+        rey1 = c
+        m = mass[i]
+        # Body generalized forces M_i gamma_i + h_i (origin, angle, elastic) and gravity forces Q_i.
+        fo0 = m * gam0 - thetad * thetad * rs0 + 2.0 * thetad * syd * (-c)
+        fo1 = m * gam1 - thetad * thetad * rs1 + 2.0 * thetad * syd * (-s)
+        fth = ers0 * gam0 + ers1 * gam1 + 2.0 * thetad * qdmq
+        rey_gam = rey0 * gam0 + rey1 * gam1
+        qo0 = m * gravity[0]
+        qo1 = m * gravity[1]
+        qth = gravity[0] * ers0 + gravity[1] * ers1
+        rey_g = gravity[0] * rey0 + gravity[1] * rey1
+        rex_gam = 0.0
+        rex_g = 0.0
+        if quadratic:  # h_o += 2 theta' S_x' E R e_x + S_x'' R e_x, and M_i gamma_i of the angle's gth
+            fo0 += 2.0 * thetad * sxd * (-s) + sxdd * c + ers0 * gth
+            fo1 += 2.0 * thetad * sxd * c + sxdd * s + ers1 * gth
+            fth += hth + jth * gth
+            rex_gam = c * gam0 + s * gam1
+            rex_g = c * gravity[0] + s * gravity[1]
+        for ia in range(na):
+            a = active[ia]
+            ja0 = jo[0, a]
+            ja1 = jo[1, a]
+            jta = jt[a]
+            V[a] += ja0 * fo0 + ja1 * fo1 + jta * fth
+            G[a] -= ja0 * qo0 + ja1 * qo1 + jta * qth
+            for ib in range(na):
+                b = active[ib]
+                M[a, b] += (m * (ja0 * jo[0, b] + ja1 * jo[1, b]) + ers0 * (ja0 * jt[b] + jta * jo[0, b])
+                            + ers1 * (ja1 * jt[b] + jta * jo[1, b]) + jth * jta * jt[b])
+            proj = ja0 * rey0 + ja1 * rey1
+            for k in range(me):
+                cpl = proj * sbar[i, k] + jta * sxb[i, k]
+                M[a, f0 + k] += cpl
+                M[f0 + k, a] += cpl
+            if quadratic:  # the origin-elastic block dS/dq has the axial row -hq^T
+                projx = ja0 * c + ja1 * s
+                for k in range(me):
+                    cpl = jta * row[k] - projx * hq[k]
+                    M[a, f0 + k] += cpl
+                    M[f0 + k, a] += cpl
+        for k in range(me):
+            V[f0 + k] += sbar[i, k] * rey_gam - thetad * thetad * mq[k]
+            G[f0 + k] -= sbar[i, k] * rey_g
+            for l in range(me):
+                M[f0 + k, f0 + l] += mff[i, k, l]
+        if quadratic:  # includes the centrifugal stiffening theta'^2 sum m x H q; axial parts of M_of^T gamma, g
+            for k in range(me):
+                V[f0 + k] += hf[k] - hq[k] * rex_gam + (sxb[i, k] + row[k]) * gth
+                G[f0 + k] += hq[k] * rex_g
+            for b in range(bending_weight.shape[1]):  # d/dq of 1/2 int EI w''^2 w'^2
+                ws = 0.0
+                wc = 0.0
+                for k in range(me):
+                    ws += bending_slope[i, b, k] * q[f0 + k]
+                    wc += bending_curvature[i, b, k] * q[f0 + k]
+                e = bending_weight[i, b] * wc * ws
+                for k in range(me):
+                    G[f0 + k] += e * (ws * bending_curvature[i, b, k] + wc * bending_slope[i, b, k])
         if i + 1 == n:
             break
-        theta, thetad, gam0, gam1, gth, na = _next_frame(i, f0, q, qd, c, s, theta, thetad, gam0, gam1, gth,
-                                                         lengths, tip_w, tip_s, h_tip, quadratic, htq, scratch[4],
-                                                         jo, jt, active, na)
+        # Frame of link i+1: origin at the deformed tip, angle turned by the tip slope. Only the coordinates
+        # with a non-zero tip weight enter (the tip node's two for the nodal linear model).
+        wt = 0.0
+        wtd = 0.0
+        slope = 0.0
+        sloped = 0.0
+        for k in range(me):
+            if tip_w[i, k] != 0.0:
+                wt += tip_w[i, k] * q[f0 + k]
+                wtd += tip_w[i, k] * qd[f0 + k]
+            if tip_s[i, k] != 0.0:
+                slope += tip_s[i, k] * q[f0 + k]
+                sloped += tip_s[i, k] * qd[f0 + k]
+        ux = lengths[i]
+        if quadratic:  # foreshortened tip: x = L - 1/2 q^T H(L) q, rate uxd, velocity part of x'' uxdd
+            qhtq, qdhtq, qdhtqd = _forms(h_tip[i], q, qd, f0, htq, scratch[4])
+            uxd = -qdhtq
+            uxdd = -qdhtqd
+            ux -= 0.5 * qhtq
+        rd0 = c * ux - s * wt
+        rd1 = s * ux + c * wt
+        for ia in range(na):
+            a = active[ia]
+            jo[0, a] += -rd1 * jt[a]
+            jo[1, a] += rd0 * jt[a]
+        gam0 += -thetad * thetad * rd0 + 2.0 * thetad * wtd * (-c)
+        gam1 += -thetad * thetad * rd1 + 2.0 * thetad * wtd * (-s)
+        if quadratic:
+            gam0 += 2.0 * thetad * uxd * (-s) + uxdd * c - rd1 * gth
+            gam1 += 2.0 * thetad * uxd * c + uxdd * s + rd0 * gth
+            # Joint i+1 turns with the tip tangent of the foreshortened link, (1 + u'(L), w'(L)) =
+            # (1 - s^2/2, s): angle phi(s) = atan2(s, 1 - s^2/2), so phi' = phi_s s', phi'' = phi_s s'' + phi_ss s'^2.
+            quartic = 1.0 + 0.25 * slope**4
+            phi_s = (1.0 + 0.5 * slope * slope) / quartic
+            phi_ss = slope * (1.0 - slope * slope - 0.25 * slope**4) / (quartic * quartic)
+        for k in range(me):
+            axial = quadratic and htq[k] != 0.0
+            if tip_w[i, k] != 0.0 or tip_s[i, k] != 0.0 or axial:
+                col = f0 + k
+                if tip_w[i, k] != 0.0:
+                    jo[0, col] += rey0 * tip_w[i, k]
+                    jo[1, col] += rey1 * tip_w[i, k]
+                if axial:
+                    jo[0, col] -= c * htq[k]
+                    jo[1, col] -= s * htq[k]
+                jt[col] = tip_s[i, k] * phi_s if quadratic else tip_s[i, k]
+                active[na] = col
+                na += 1
+        if quadratic:
+            theta += np.arctan2(slope, 1.0 - 0.5 * slope * slope)
+            thetad += phi_s * sloped
+            gth += phi_ss * sloped * sloped
+        else:
+            theta += slope
+            thetad += sloped
     for i in range(n):  # geared motors: reflected rotor inertia on the relative joint rate (constant)
         M[i, i] += motor[i]
 
