@@ -100,17 +100,18 @@ class RobustController(glue.FlexarmSlave):
         return np.concatenate([np.array(build["q0"], float), np.zeros(self.n_links), [build["start_time"]]])
 
     # ------------------------------------------------------------------------------------ glue hooks
-    def _inputs_changed(self):
-        self._outputs = None
-
     def _parameters_changed(self):
         self._controller = self._outputs = None
         self._estimator_state = None  # a new controller starts its estimate from payload_mass
 
+    def _current_outputs(self) -> np.ndarray | None:
+        """The outputs computed at the current time and inputs, None if none are (an input written since, by the
+        shim or the slave, counts FastExchange.generation up)."""
+        return self._outputs if self._outputs_generation == self._fx.generation else None
+
     def _output_array(self):
-        generation = self._fx.generation  # inputs the shim stored since the outputs were computed make them stale
-        if self._outputs is None or self._outputs_generation != generation:
-            self._outputs, self._outputs_generation = self._compute_outputs(), generation
+        if self._current_outputs() is None:
+            self._outputs, self._outputs_generation = self._compute_outputs(), self._fx.generation
         return self._outputs
 
     def _outputs_read(self, vrs):
@@ -119,9 +120,7 @@ class RobustController(glue.FlexarmSlave):
 
     def _published_outputs(self):
         # a read after tau was first read changes nothing (module docstring): the shim may serve it
-        if self._tau_read is None or self._outputs is None or self._outputs_generation != self._fx.generation:
-            return None
-        return self._outputs
+        return None if self._tau_read is None else self._current_outputs()
 
     @property
     def _stamp_set(self) -> bool:

@@ -305,11 +305,6 @@ class FlexarmSlave(Fmi2Slave):
         """The Real outputs at the current time and inputs, in the order of their slots (see ``pack``)."""
 
     @abc.abstractmethod
-    def _inputs_changed(self) -> None:
-        """Called after inputs were set through the slave (values in ``_inputs``), before the next output read or
-        step. Inputs the shim stores itself do not call it; both count ``_fx.generation`` up."""
-
-    @abc.abstractmethod
     def _published_outputs(self) -> np.ndarray | None:
         """The Real outputs the shim may serve until the next call the slave handles: current, and read without
         side effect; None when a read must reach the slave."""
@@ -500,8 +495,7 @@ class FlexarmSlave(Fmi2Slave):
             else:
                 self._set_parameter(v, value)
         if inputs:
-            self._fx.inputs_written(vrs)
-            self._inputs_changed()
+            self._fx.inputs_written(vrs)  # outputs computed before are stale (FastExchange.generation)
         return True
 
     def _set_parameter(self, v, value):
@@ -539,7 +533,6 @@ class FlexarmSlave(Fmi2Slave):
         for slot, value in zip(slots, values):
             self._inputs[slot] = value
         self._fx.inputs_written(vrs)
-        self._inputs_changed()
 
     @fmi_call("fmi2GetInteger", _fallback("Integer"))
     def get_integer(self, vrs):
@@ -646,7 +639,7 @@ class FlexarmSlave(Fmi2Slave):
             self._inputs[:] = values.pop("inputs")
             self._parameters_changed()
             self._fx.inputs_written(())
-            self._inputs_changed()  # before the slave's part, which may restore what these hooks reset
+            # before the slave's part, which may restore what _parameters_changed resets
             prefix = f"{self.ROLE}/"
             self._restore({name[len(prefix):]: value for name, value in values.items() if name.startswith(prefix)})
         except Exception as exc:

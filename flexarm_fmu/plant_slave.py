@@ -78,9 +78,6 @@ class FlexArmPlant(glue.FlexarmSlave):
     def _output_array(self):
         return self._out
 
-    def _inputs_changed(self):
-        pass  # tau is checked at doStep
-
     def _published_outputs(self):
         return self._out
 

@@ -41,6 +41,7 @@ from flexarm_fmu import interface
 from flexarm_fmu.runtime import read_build_config
 
 from .closed_loop import fmu_loop, loop_trace
+from .master import Component, model_description, simulate_system
 
 STEP = 1e-3
 
@@ -119,18 +120,12 @@ def loop_benchmark(plant_fmu: str, controller_fmu: str, repeats: int = 5, n_elem
 
 
 def _fmi_version(fmu) -> str:
-    from fmpy import read_model_description
-
-    return read_model_description(str(fmu)).fmiVersion
+    return model_description(str(fmu)).fmiVersion
 
 
 def _single_fmu_loop(fmu: str):
     """FlexArmLoop.fmu over its DefaultExperiment with the project's master, every Real output recorded."""
-    from fmpy import read_model_description
-
-    from .master import Component, simulate_system
-
-    outputs = [v.name for v in read_model_description(fmu).modelVariables
+    outputs = [v.name for v in model_description(fmu).modelVariables
                if v.causality == "output" and v.type in ("Real", "Float64")]
     run = simulate_system([Component("loop", fmu, {})], [], step=STEP, record={"loop": outputs})
     if not run.completed:

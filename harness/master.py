@@ -171,28 +171,22 @@ class _Instance:
         self.initial_state = None
         seen = len(fmi_log().messages)
         try:
-            if self.fmi3:
-                if pooled:
-                    self.slave.enterInitializationMode(startTime=start_time, stopTime=stop_time)
-                    self.initial_state = self.slave.getFMUState()
-                else:
-                    self._apply_start_values(component.start_values)
-                    self.slave.enterInitializationMode(startTime=start_time, stopTime=stop_time)
-            else:
+            if not self.fmi3:
                 self.slave.setupExperiment(startTime=start_time, stopTime=stop_time)
-                if pooled:
-                    self.slave.enterInitializationMode()
-                    self.initial_state = self.slave.getFMUstate()
-                else:
-                    self._apply_start_values(component.start_values)
-                    self.slave.enterInitializationMode()
+            if not pooled:  # a pooled instance gets them after each restore (start)
+                self._apply_start_values(component.start_values)
+            if self.fmi3:
+                self.slave.enterInitializationMode(startTime=start_time, stopTime=stop_time)
+            else:
+                self.slave.enterInitializationMode()
+            if pooled:
+                self.initial_state = self.slave.getFMUState() if self.fmi3 else self.slave.getFMUstate()
         except ValueError:
             self.slave.freeInstance()
             raise
         except FMICallException as exc:
             self.slave.freeInstance()  # not fatal: the instance is still valid and must not leak
-            said = "; ".join(m for _, status, _, m in fmi_log().messages[seen:] if status >= 2)
-            raise ValueError(f"{self.name} refused its start values: {exc}" + (f" ({said})" if said else "")) from exc
+            raise self._refusal(exc, seen) from exc
 
     def start(self, start_values: dict):
         """A pooled instance back to the state saved at its first initialisation, with ``start_values`` set
@@ -204,8 +198,12 @@ class _Instance:
             (self.slave.setFMUState if self.fmi3 else self.slave.setFMUstate)(self.initial_state)
             self._apply_start_values(start_values)
         except FMICallException as exc:
-            said = "; ".join(m for _, status, _, m in fmi_log().messages[seen:] if status >= 2)
-            raise ValueError(f"{self.name} refused its start values: {exc}" + (f" ({said})" if said else "")) from exc
+            raise self._refusal(exc, seen) from exc
+
+    def _refusal(self, exc, seen: int) -> ValueError:
+        """The failed call ``exc``, with what the FMU logged as discard or worse since message ``seen``."""
+        said = "; ".join(m for _, status, _, m in fmi_log().messages[seen:] if status >= 2)
+        return ValueError(f"{self.name} refused its start values: {exc}" + (f" ({said})" if said else ""))
 
     def vr(self, name: str) -> int:
         if name not in self.variables:
@@ -248,8 +246,7 @@ class InstancePool:
         self._idle: dict[tuple, _Instance] = {}
 
     def acquire(self, component: Component, start_time: float, stop_time: float) -> _Instance:
-        key = (component.name, os.path.abspath(component.path), start_time, stop_time)
-        instance = self._idle.pop(key, None)
+        instance = self._idle.pop(_pool_key(component.name, component.path, start_time, stop_time), None)
         if instance is None:
             instance = _Instance(component, start_time, stop_time, pooled=True)
         try:
@@ -260,7 +257,7 @@ class InstancePool:
         return instance
 
     def release(self, instance: _Instance, healthy: bool) -> None:
-        key = (instance.name, os.path.abspath(instance.path), *instance.window)
+        key = _pool_key(instance.name, instance.path, *instance.window)
         if healthy and key not in self._idle:
             self._idle[key] = instance
         else:
@@ -270,6 +267,11 @@ class InstancePool:
         for instance in self._idle.values():
             _free_quietly(instance)
         self._idle.clear()
+
+
+def _pool_key(name: str, path, start_time: float, stop_time: float) -> tuple:
+    """What a pooled instance serves: the component's name, its FMU file and the experiment window."""
+    return name, os.path.abspath(path), start_time, stop_time
 
 
 def _free_quietly(instance: _Instance) -> None:

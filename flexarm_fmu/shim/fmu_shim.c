@@ -80,15 +80,14 @@ static fmi2Status refuse(W *w, const char *fmt, ...) {
         if (!f) f = (ret(*)(void))shim_sym(#name);                           \
         return f ? f() : errval;                                             \
     }
-/* get/set of n values: refuse NULL arrays (pythonfmu would read them) */
-#define FWDA(name, T)                                                                          \
-    FWDC(name, (fmi2Component c, const fmi2ValueReference vr[], size_t n, T v[]), (R, vr, n, v), \
-         if (NULLS(n, vr, v)) return refuse(w, #name ": NULL value reference or value array for %zu variables", n);)
-/* fmi2GetReal / fmi2SetReal: served from the slave's block where it allows (item 6) */
-#define FWDR(name, T, fast)                                                                    \
+/* get/set of n values: refuse NULL arrays (pythonfmu would read them), then ``served`` (may return early) */
+#define FWDAX(name, T, served)                                                                 \
     FWDC(name, (fmi2Component c, const fmi2ValueReference vr[], size_t n, T v[]), (R, vr, n, v), \
          if (NULLS(n, vr, v)) return refuse(w, #name ": NULL value reference or value array for %zu variables", n); \
-         if (fast(&w->fx, vr, n, v)) return fmi2OK;)
+         served)
+#define FWDA(name, T) FWDAX(name, T, )
+/* fmi2GetReal / fmi2SetReal: served from the slave's block where it allows (item 6) */
+#define FWDR(name, T, fast) FWDAX(name, T, if (fast(&w->fx, vr, n, v)) return fmi2OK;)
 #define R ((W *)c)->real
 #include "fmi2_names.h"
 #include "shim_api.h"                      /* FWDC, FWD and the FMU state functions (item 3) */
