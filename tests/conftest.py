@@ -153,9 +153,6 @@ def _unzip_into_pytest_temp(tmp_path_factory):
 
 SHARED_BUILDS = {"built_fmus", "fmi3_fmus", "portable_fmus", "portable_fmi3_fmus"}
 PORTABLE_BUILDS = {"portable_fmus", "portable_fmi3_fmus"}
-# s: the limit of a test whose setup may build the portable FMUs (the bundle from nothing in a fresh clone:
-# measured 80 s warm, over 300 s cold with the other worker and other jobs busy on the 2 cores)
-PORTABLE_BUILD_TIMEOUT = 1200
 
 
 @pytest.hookimpl(tryfirst=True)  # the marks below must be on before -m deselects
@@ -171,4 +168,4 @@ def pytest_collection_modifyitems(items):
         if SHARED_BUILDS & fixtures:
             item.add_marker(pytest.mark.fmu)
         if PORTABLE_BUILDS & fixtures:
-            item.add_marker(pytest.mark.timeout(PORTABLE_BUILD_TIMEOUT))
+            item.add_marker(pytest.mark.timeout(fmuhelp.PORTABLE_BUILD_TIMEOUT))

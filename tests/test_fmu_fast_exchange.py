@@ -1,6 +1,7 @@
-"""Real inputs and outputs the libpython shims serve from the slave's own arrays (shim/fast_exchange.h): what they
-serve is what the slave would have answered, at every point of the call sequence, for FMI 2.0 and FMI 3.0, and the
-pooled instances of harness.master give the runs of fresh ones."""
+"""Real inputs and outputs the libpython shims serve from the slave's own arrays (shim/fast_exchange.h), and the
+proxies of portable FMUs from their mirror of them (shim/proxy_process.h): what they serve is what the slave would
+have answered, at every point of the call sequence, for FMI 2.0 and FMI 3.0, lean and portable, and the pooled
+instances of harness.master give the runs of fresh ones."""
 import numpy as np
 import pytest
 
@@ -76,11 +77,20 @@ def _open(fmi, fmus, role, name):
     return (_Fmi2 if fmi == 2 else _Fmi3)(fmus[role]["path"], name)
 
 
-@pytest.mark.parametrize("fmi", [2, 3])
-def test_controller_output_follows_every_input_write(built_fmus, fmi3_fmus, fmi):
-    """tau is direct feedthrough: after each write of q the next read is tau of that q (a shim that served
-    the outputs computed before the write would return the old tau), and reading again returns the same."""
-    C = _open(fmi, built_fmus if fmi == 2 else fmi3_fmus, "controller", f"fx-ctrl-{fmi}")
+# the session's FMUs by (FMI version, kind)
+FIXTURES = {(2, "lean"): "built_fmus", (3, "lean"): "fmi3_fmus", (2, "portable"): "portable_fmus",
+            (3, "portable"): "portable_fmi3_fmus"}
+# a portable case may be the first to need the portable build
+PORTABLE = pytest.mark.timeout(H.PORTABLE_BUILD_TIMEOUT)
+FLAVOURS = pytest.mark.parametrize("fmi,kind", [pytest.param(fmi, kind, marks=[PORTABLE] if kind == "portable" else [])
+                                                for fmi, kind in FIXTURES])
+
+
+@FLAVOURS
+def test_controller_output_follows_every_input_write(request, fmi, kind):
+    """tau is direct feedthrough: after each write of q the next read is tau of that q (a shim or proxy that
+    served the outputs computed before the write would return the old tau), and reading again returns the same."""
+    C = _open(fmi, request.getfixturevalue(FIXTURES[fmi, kind]), "controller", f"fx-ctrl-{fmi}-{kind}")
     C.init(T0)
     q, tau = [C.vr[n] for n in H.Q], [C.vr[n] for n in H.TAU]
     start = C.get(q)  # the input start values: q0
@@ -97,12 +107,12 @@ def test_controller_output_follows_every_input_write(built_fmus, fmi3_fmus, fmi)
     assert min(abs(a - b) for a, b in zip(taus[0], taus[1])) > 1e-3
 
 
-@pytest.mark.parametrize("fmi", [2, 3])
-def test_served_plant_outputs_are_those_of_the_current_state(built_fmus, fmi3_fmus, fmi):
-    """After each doStep the outputs read (served from the block) equal the in-process plant's stepped with the
-    same torques, exactly; writes of tau between the steps do not change them."""
-    fmus = built_fmus if fmi == 2 else fmi3_fmus
-    P = _open(fmi, fmus, "plant", f"fx-plant-{fmi}")
+@FLAVOURS
+def test_served_plant_outputs_are_those_of_the_current_state(request, fmi, kind):
+    """After each doStep the outputs read (served from the block or its mirror) equal the in-process plant's
+    stepped with the same torques, exactly; writes of tau between the steps do not change them."""
+    fmus = request.getfixturevalue(FIXTURES[fmi, kind])
+    P = _open(fmi, fmus, "plant", f"fx-plant-{fmi}-{kind}")
     P.init(T0)
     outputs = [P.vr[n] for n in H.Q + H.DQ + ["tip_x", "tip_y", "measurement_time"]]
     tau = [P.vr[n] for n in H.TAU]
@@ -125,11 +135,12 @@ def test_served_plant_outputs_are_those_of_the_current_state(built_fmus, fmi3_fm
     P.free()
 
 
-def test_served_calls_keep_the_call_sequence(built_fmus):
-    """What the block serves follows the state machine: no output before initialisation, no input after
-    fmi2Terminate (both refused by the slave, with its message), and fmi2Reset starts a new slave whose
-    outputs are those of a fresh instance."""
-    P, vr, _ = H.slave(built_fmus["plant"]["path"], "fx-sequence")
+@pytest.mark.parametrize("kind", ["lean", pytest.param("portable", marks=PORTABLE)])
+def test_served_calls_keep_the_call_sequence(request, kind):
+    """What the block (or the portable proxy's mirror) serves follows the state machine: no output before
+    initialisation, no input after fmi2Terminate (both refused by the slave, with its message), and fmi2Reset
+    starts a new slave whose outputs are those of a fresh instance."""
+    P, vr, _ = H.slave(request.getfixturevalue(FIXTURES[2, kind])["plant"]["path"], f"fx-sequence-{kind}")
     q, tau = [vr[n] for n in H.Q], [vr[n] for n in H.TAU]
     assert H.call_status(P.getReal, q)[0] == ERROR  # instantiated: outputs not yet defined
     H.init(P, T0)

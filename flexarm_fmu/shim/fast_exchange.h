@@ -18,7 +18,12 @@
  * The address comes in a log message of category FX_CATEGORY from the slave (its first), which the shim's
  * logger takes out of the stream; the header must carry FX_MAGIC and its own address. The block is dropped at
  * fmi2Reset / fmi3Reset (the wrapper then makes a new slave, which publishes its own) and never used after an
- * instance turned fatal or was freed. */
+ * instance turned fatal or was freed.
+ *
+ * In a portable FMU the shim runs in the runtime server's process, away from the host's: the shims export the
+ * block of an instance (FX_BLOCK_FUNCTION), the server sends what it allows with every reply and takes the
+ * writes the proxy stored (server_loop.h), and the proxy serves the host's calls from that mirror
+ * (proxy_process.h), so that a step costs one round trip per doStep instead of one per call. */
 #ifndef FLEXARM_FAST_EXCHANGE_H
 #define FLEXARM_FAST_EXCHANGE_H
 
@@ -37,8 +42,12 @@ typedef struct {
     double *outputs;
 } FastExchange;
 
+/* the shims' export: the block of an instance, NULL when it has none or may not be used */
+#define FX_BLOCK_FUNCTION "flexarmFastExchangeBlock"
+typedef const FastExchange *FxBlockFunction(void *instance);
+
 /* the block of the message "<header> <inputs> <outputs>" (hexadecimal addresses); 0 if it does not check out */
-static int fx_adopt(FastExchange *fx, const char *msg) {
+static inline int fx_adopt(FastExchange *fx, const char *msg) {
     unsigned long long h = 0, in = 0, out = 0;
     if (sscanf(msg, "%llx %llx %llx", &h, &in, &out) != 3 || !h || !in || !out) return 0;
     int64_t *header = (int64_t *)(uintptr_t)h;
@@ -50,7 +59,7 @@ static int fx_adopt(FastExchange *fx, const char *msg) {
 }
 
 /* 1 if the outputs of vr[0..n-1] were copied to values from the block */
-static int fx_get(const FastExchange *fx, const unsigned int vr[], size_t n, double values[]) {
+static inline int fx_get(const FastExchange *fx, const unsigned int vr[], size_t n, double values[]) {
     const int64_t *h = fx->header;
     if (!h || !h[FX_GET_READY]) return 0;
     const int64_t n_vr = h[FX_N_VR], *slot = h + FX_HEADER + n_vr;
@@ -61,7 +70,7 @@ static int fx_get(const FastExchange *fx, const unsigned int vr[], size_t n, dou
 }
 
 /* 1 if the inputs vr[0..n-1] were stored from values in the block */
-static int fx_set(const FastExchange *fx, const unsigned int vr[], size_t n, const double values[]) {
+static inline int fx_set(const FastExchange *fx, const unsigned int vr[], size_t n, const double values[]) {
     int64_t *h = fx->header;
     if (!h || !h[FX_SET_READY]) return 0;
     const int64_t n_vr = h[FX_N_VR], *slot = h + FX_HEADER;

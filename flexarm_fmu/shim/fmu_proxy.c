@@ -10,7 +10,10 @@
  *   - when the runtime dies, the call that finds it gone returns fmi2Error with a log line naming the exit
  *     status or signal, and so does every later call; the host is never signalled or hung;
  *   - what the host hands over is checked here before it is sent: NULL component, NULL arrays with n > 0, and
- *     the buffer sizes; FMU state handles are the runtime's own and are checked there (fmu_shim.c). */
+ *     the buffer sizes; FMU state handles are the runtime's own and are checked there (fmu_shim.c);
+ *   - fmi2GetReal of computed outputs and fmi2SetReal of inputs are answered here when the slave allows it,
+ *     from the mirror of its block that comes with every reply (proxy_process.h): a co-simulation step then
+ *     costs one round trip, its fmi2DoStep. */
 #include "proxy_process.h"
 #include "fmi2Functions.h"
 
@@ -128,32 +131,35 @@ static fmi2Status take(P *p, fmi2Status st, void *v, size_t n, size_t size) {
     return st;
 }
 
-#define GETTER(fn, op, T)                                                                       \
+/* ``served``: a Real call answered from the mirror of the slave's block (proxy_process.h), else nothing */
+#define GETTER(fn, op, T, served)                                                               \
     FMI2_Export fmi2Status fn(fmi2Component c, const fmi2ValueReference vr[], size_t n, T v[]) { \
         BEGIN(op);                                                                              \
         NULL_ARRAYS(#fn, n, vr, v);                                                             \
+        served                                                                                  \
         if (too_many(p, #fn, n)) return fmi2Error;                                              \
         put_u32(&p->rt.out, (uint32_t)n);                                                          \
         buf_put(&p->rt.out, vr, n * sizeof *vr);                                                   \
         return take(p, call(p, #fn), v, n, sizeof(T));                                          \
     }
-GETTER(fmi2GetReal, OP_GET_REAL, fmi2Real)
-GETTER(fmi2GetInteger, OP_GET_INTEGER, fmi2Integer)
-GETTER(fmi2GetBoolean, OP_GET_BOOLEAN, fmi2Boolean)
+GETTER(fmi2GetReal, OP_GET_REAL, fmi2Real, if (mirror_get(&p->rt, vr, n, v)) return fmi2OK;)
+GETTER(fmi2GetInteger, OP_GET_INTEGER, fmi2Integer, )
+GETTER(fmi2GetBoolean, OP_GET_BOOLEAN, fmi2Boolean, )
 
-#define SETTER(fn, op, T)                                                                             \
+#define SETTER(fn, op, T, served)                                                                     \
     FMI2_Export fmi2Status fn(fmi2Component c, const fmi2ValueReference vr[], size_t n, const T v[]) { \
         BEGIN(op);                                                                                    \
         NULL_ARRAYS(#fn, n, vr, v);                                                                   \
+        served                                                                                        \
         if (too_many(p, #fn, n)) return fmi2Error;                                                    \
         put_u32(&p->rt.out, (uint32_t)n);                                                                \
         buf_put(&p->rt.out, vr, n * sizeof *vr);                                                         \
         buf_put(&p->rt.out, v, n * sizeof(T));                                                           \
         return call(p, #fn);                                                                          \
     }
-SETTER(fmi2SetReal, OP_SET_REAL, fmi2Real)
-SETTER(fmi2SetInteger, OP_SET_INTEGER, fmi2Integer)
-SETTER(fmi2SetBoolean, OP_SET_BOOLEAN, fmi2Boolean)
+SETTER(fmi2SetReal, OP_SET_REAL, fmi2Real, if (mirror_set(&p->rt, vr, n, v)) return fmi2OK;)
+SETTER(fmi2SetInteger, OP_SET_INTEGER, fmi2Integer, )
+SETTER(fmi2SetBoolean, OP_SET_BOOLEAN, fmi2Boolean, )
 
 FMI2_Export fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) {
     BEGIN(OP_GET_STRING);

@@ -5,7 +5,9 @@
  * every forwarded call is one request and one reply (proxy_wire.h). What the host hands over is checked here
  * before it is sent (NULL instance, NULL arrays with n > 0, the DoStep output pointers, buffer sizes); the
  * functions the in-process shim refuses are refused here alike, without a round trip (fmi3_refused.h); FMU
- * state handles are the runtime's own and are checked there. */
+ * state handles are the runtime's own and are checked there. fmi3GetFloat64 of computed outputs and
+ * fmi3SetFloat64 of inputs are answered from the mirror of the slave's block where it allows
+ * (proxy_process.h), as in fmu_proxy.c. */
 #include "proxy_process.h"
 #include "fmi3Functions.h"
 
@@ -140,6 +142,7 @@ static fmi3Status get_values(fmi3Instance c, const char *fn, int type, const fmi
                              void *v, size_t nv) {
     BEGIN(OP3_GET_VALUES);
     NULL_ARRAYS(fn, nvr, vr, v);
+    if (type == VT_FLOAT64 && nv == nvr && mirror_get(&p->rt, vr, nvr, v)) return fmi3OK;  /* the mirror */
     TOO_MANY(fn, nvr > nv ? nvr : nv);
     put_i32(&p->rt.out, type);
     put_u32(&p->rt.out, (uint32_t)nvr);
@@ -176,6 +179,7 @@ static fmi3Status set_values(fmi3Instance c, const char *fn, int type, const fmi
                              const void *v, size_t nv) {
     BEGIN(OP3_SET_VALUES);
     NULL_ARRAYS(fn, nvr, vr, v);
+    if (type == VT_FLOAT64 && nv == nvr && mirror_set(&p->rt, vr, nvr, v)) return fmi3OK;
     TOO_MANY(fn, nvr > nv ? nvr : nv);
     put_i32(&p->rt.out, type);
     put_u32(&p->rt.out, (uint32_t)nvr);

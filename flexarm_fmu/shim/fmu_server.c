@@ -31,14 +31,19 @@ static void server_logger(fmi2ComponentEnvironment env, fmi2String inst, fmi2Sta
 FUNCTIONS(DECLARE)
 
 static fmi2Component comp = NULL;
+static FxBlockFunction *p_block;     /* the shim's block of the instance (fast_exchange.h) */
 
 static const char *load(const char *path) {
     void *inner = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (!inner) return dlerror();
 #define RESOLVE(name) if (!(p_##name = (name##TYPE *)dlsym(inner, #name))) return "missing " #name;
     FUNCTIONS(RESOLVE)
+    p_block = (FxBlockFunction *)dlsym(inner, FX_BLOCK_FUNCTION);   /* optional */
     return NULL;
 }
+
+static const FastExchange *block(void) { return p_block && comp ? p_block(comp) : NULL; }
+static int set_real(const uint32_t vr[], size_t n, const double v[]) { return comp ? p_fmi2SetReal(comp, vr, n, v) : fmi2Error; }
 
 static int dispatch(int op, Rd *r, Buf *out) {
     static fmi2CallbackFunctions cb = {server_logger, calloc, free, NULL, NULL};
@@ -201,4 +206,7 @@ static int dispatch(int op, Rd *r, Buf *out) {
     return st;
 }
 
-int main(int argc, char **argv) { return serve(argc, argv, load, dispatch); }
+int main(int argc, char **argv) {
+    static const Exchange exchange = {block, set_real};
+    return serve(argc, argv, load, dispatch, &exchange);
+}

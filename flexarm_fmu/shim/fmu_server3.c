@@ -25,14 +25,19 @@ static void server_log(fmi3InstanceEnvironment env, fmi3Status st, fmi3String ca
 FUNCTIONS(DECLARE)
 
 static fmi3Instance instance = NULL;
+static FxBlockFunction *p_block;     /* the shim's block of the instance (fast_exchange.h) */
 
 static const char *load(const char *path) {
     void *inner = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (!inner) return dlerror();
 #define RESOLVE(name) if (!(p_##name = (name##TYPE *)dlsym(inner, #name))) return "missing " #name;
     FUNCTIONS(RESOLVE)
+    p_block = (FxBlockFunction *)dlsym(inner, FX_BLOCK_FUNCTION);   /* optional */
     return NULL;
 }
+
+static const FastExchange *block(void) { return p_block && instance ? p_block(instance) : NULL; }
+static int set_real(const uint32_t vr[], size_t n, const double v[]) { return instance ? p_fmi3SetFloat64(instance, vr, n, v, n) : fmi3Error; }
 
 static fmi3Status get_values(int32_t type, const fmi3ValueReference *vr, size_t nvr, void *v, size_t nv) {
     switch (type) {
@@ -202,4 +207,7 @@ static int dispatch(int op, Rd *r, Buf *out) {
     }
 }
 
-int main(int argc, char **argv) { return serve(argc, argv, load, dispatch); }
+int main(int argc, char **argv) {
+    static const Exchange exchange = {block, set_real};
+    return serve(argc, argv, load, dispatch, &exchange);
+}

@@ -25,6 +25,7 @@
  *      ImportError traceback is replaced by one line naming the module and what to install).
  *   6. serves fmi2GetReal of computed outputs and fmi2SetReal of inputs from the slave's own arrays when the
  *      slave allows it, without entering Python (fast_exchange.h): most of a co-simulation step's calls.
+ *      The block is exported (flexarmFastExchangeBlock) for the runtime server of a portable FMU.
  */
 #include "shim_python.h"
 #include "fmi2Functions.h"
@@ -167,6 +168,10 @@ FWD(fmi2EnterInitializationMode, (fmi2Component c), (R))
 FWD(fmi2ExitInitializationMode, (fmi2Component c), (R))
 FWD(fmi2Terminate, (fmi2Component c), (R))
 FWDC(fmi2Reset, (fmi2Component c), (R), w->fx.header = NULL; w->fx_seen = 0;)  /* a new slave publishes anew */
+FMI2_Export const FastExchange *flexarmFastExchangeBlock(void *c) {   /* FX_BLOCK_FUNCTION */
+    const W *w = c;
+    return w && !w->dead && w->fx.header ? &w->fx : NULL;
+}
 FWDR(fmi2GetReal, fmi2Real, fx_get)
 FWDA(fmi2GetInteger, fmi2Integer)
 FWDA(fmi2GetBoolean, fmi2Boolean)

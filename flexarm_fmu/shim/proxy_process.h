@@ -9,7 +9,11 @@
  * host's standard error. runtime_call: one request, the LOG replies handed to the proxy's log function, the
  * RESULT's status; a runtime that is gone (EOF) makes this call and every later one an error naming its exit
  * status or signal, never a signal to the host (MSG_NOSIGNAL) or a hang. runtime_close: the connection
- * closed (the server exits on EOF), the process reaped, killed if it lingers. */
+ * closed (the server exits on EOF), the process reaped, killed if it lingers.
+ *
+ * mirror_get / mirror_set: Real outputs and inputs served in the host's process from the mirror of the slave's
+ * fast-exchange block that came with the last reply (proxy_wire.h), as the in-process shim serves them from
+ * the block itself (fast_exchange.h); the inputs so stored go to the runtime in front of the next request. */
 #ifndef FLEXARM_PROXY_PROCESS_H
 #define FLEXARM_PROXY_PROCESS_H
 
@@ -35,12 +39,26 @@
 
 extern char **environ;
 
+/* the slave's fast-exchange block as the last reply left it, and the inputs stored since */
+typedef struct {
+    int present, get_ready, set_ready, set_clears_get;
+    int broken;                          /* a reply did not check out: every call goes to the runtime */
+    uint32_t n_vr, n_outputs;
+    int32_t *slots;                      /* n_vr input slots, then n_vr output slots (-1: not served) */
+    double *outputs;                     /* n_outputs */
+    Buf deferred_vr, deferred_values;    /* u32 value references, f64 values */
+    uint32_t n_deferred;
+} Mirror;
+
+#define MAX_DEFERRED 4096                /* inputs stored before a write goes to the runtime itself */
+
 typedef struct {
     int fd;
     pid_t pid;
     int dead;                            /* the runtime process is gone: every call is refused */
-    Buf out, in;
+    Buf out, in, sent;                   /* sent: the deferred inputs and the request, as written */
     Rd rd;                               /* the last RESULT, after its status */
+    Mirror mx;
     void *owner;                         /* the proxy's instance, for log */
     void (*log)(void *owner, int status, const char *category, const char *message);
 } Runtime;
@@ -65,6 +83,79 @@ static void describe_end(Runtime *r, char *why, size_t n) {
     if (got == r->pid) r->pid = 0;
 }
 
+/* 1 if the outputs vr[0..n-1] were copied to v from the mirror */
+static int mirror_get(const Runtime *r, const uint32_t vr[], size_t n, double v[]) {
+    const Mirror *m = &r->mx;
+    if (r->dead || m->broken || !m->present || !m->get_ready) return 0;
+    const int32_t *slot = m->slots + m->n_vr;
+    for (size_t i = 0; i < n; i++)
+        if (vr[i] >= m->n_vr || slot[vr[i]] < 0 || (uint32_t)slot[vr[i]] >= m->n_outputs) return 0;
+    for (size_t i = 0; i < n; i++) v[i] = m->outputs[slot[vr[i]]];
+    return 1;
+}
+
+/* 1 if the inputs vr[0..n-1] were stored for the next request */
+static int mirror_set(Runtime *r, const uint32_t vr[], size_t n, const double v[]) {
+    Mirror *m = &r->mx;
+    if (r->dead || m->broken || !m->present || !m->set_ready || n > MAX_DEFERRED - m->n_deferred) return 0;
+    for (size_t i = 0; i < n; i++)
+        if (vr[i] >= m->n_vr || m->slots[vr[i]] < 0) return 0;
+    size_t had_vr = m->deferred_vr.n, had_values = m->deferred_values.n;
+    if (buf_put(&m->deferred_vr, vr, n * sizeof *vr) || buf_put(&m->deferred_values, v, n * sizeof *v)) {
+        m->deferred_vr.n = had_vr;
+        m->deferred_values.n = had_values;
+        return 0;
+    }
+    m->n_deferred += (uint32_t)n;
+    if (m->set_clears_get) m->get_ready = 0;
+    return 1;
+}
+
+/* an EXCHANGE reply into the mirror; 0 if it does not check out (the mirror is then dropped) */
+static int mirror_take(Mirror *m, Rd *rd) {
+    m->present = get_i32(rd);
+    if (!m->present) { m->n_vr = 0; return !rd->bad; }
+    m->get_ready = get_i32(rd); m->set_ready = get_i32(rd); m->set_clears_get = get_i32(rd);
+    if (get_i32(rd)) {
+        uint32_t n_vr = get_u32(rd);
+        const int32_t *slots = get_items(rd, 2 * (size_t)n_vr, sizeof *slots);
+        int32_t *copy = slots ? realloc(m->slots, (2 * (size_t)n_vr + 1) * sizeof *copy) : NULL;
+        if (!copy) return 0;
+        memcpy(copy, slots, 2 * (size_t)n_vr * sizeof *copy);
+        m->slots = copy;
+        m->n_vr = n_vr;
+    }
+    uint32_t n = get_u32(rd);
+    const double *outputs = get_items(rd, n, sizeof *outputs);
+    if (!outputs) return 0;
+    if (n > m->n_outputs || !m->outputs) {
+        double *grown = realloc(m->outputs, (n + 1) * sizeof *grown);
+        if (!grown) return 0;
+        m->outputs = grown;
+    }
+    memcpy(m->outputs, outputs, n * sizeof *outputs);
+    if (m->get_ready) m->n_outputs = n;
+    return !rd->bad;
+}
+
+/* r->out as written: behind the inputs the mirror stored, in one write */
+static int send_request(Runtime *r) {
+    Mirror *m = &r->mx;
+    if (!m->n_deferred) return send_msg(r->fd, &r->out);
+    Buf *b = &r->sent;
+    buf_begin(b, OP_DEFERRED_SET);
+    put_u32(b, m->n_deferred);
+    buf_put(b, m->deferred_vr.p, m->deferred_vr.n);
+    buf_put(b, m->deferred_values.p, m->deferred_values.n);
+    uint32_t n = (uint32_t)(b->n - 4), k = (uint32_t)(r->out.n - 4);
+    memcpy(b->p, &n, 4);
+    memcpy(r->out.p, &k, 4);
+    int grown = buf_put(b, r->out.p, r->out.n);
+    m->n_deferred = 0;
+    m->deferred_vr.n = m->deferred_values.n = 0;
+    return grown ? -1 : send_all(r->fd, b->p, b->n);
+}
+
 /* send r->out, hand LOG replies to r->log, return the RESULT's status (r->rd then at its outputs); status
  * values outside OK..max_status are an error */
 static int runtime_call(Runtime *r, const char *fn, int max_status) {
@@ -72,9 +163,14 @@ static int runtime_call(Runtime *r, const char *fn, int max_status) {
         runtime_say(r, RUNTIME_ERROR, "%s: the FMU's runtime process ended earlier; free this instance", fn);
         return RUNTIME_ERROR;
     }
-    if (send_msg(r->fd, &r->out) == 0) {
+    r->mx.get_ready = r->mx.set_ready = 0;   /* until the reply says what this call left */
+    if (send_request(r) == 0) {
         for (;;) {
             int code = recv_msg(r->fd, &r->in, &r->rd, REPLY_SPIN_NS);
+            if (code == REPLY_EXCHANGE) {
+                if (!mirror_take(&r->mx, &r->rd)) r->mx.broken = 1;
+                continue;
+            }
             if (code == REPLY_LOG) {
                 int32_t st = get_i32(&r->rd);
                 char category[256], message[16384];
@@ -91,6 +187,7 @@ static int runtime_call(Runtime *r, const char *fn, int max_status) {
         }
     }
     r->dead = 1;
+    r->mx.present = 0;
     char why[128];
     int pid = (int)r->pid;
     describe_end(r, why, sizeof why);
@@ -196,7 +293,8 @@ static void runtime_close(Runtime *r) {
         }
         if (got == 0) { kill(r->pid, SIGKILL); waitpid(r->pid, &status, 0); }
     }
-    free(r->out.p); free(r->in.p);
+    free(r->out.p); free(r->in.p); free(r->sent.p);
+    free(r->mx.slots); free(r->mx.outputs); free(r->mx.deferred_vr.p); free(r->mx.deferred_values.p);
 }
 
 #endif

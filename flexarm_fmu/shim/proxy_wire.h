@@ -6,7 +6,14 @@
  * bytes (no NUL); an array as its items. The proxy sends one request (code: the FMI function, OP_*) and reads
  * replies until the RESULT: any number of LOG messages (status i32, category, message), then RESULT (status i32
  * + the function's outputs). Everything read is checked against the message's length: a short or oversized
- * message is an error, never a read past the buffer. Included by exactly one .c file per binary. */
+ * message is an error, never a read past the buffer. Included by exactly one .c file per binary.
+ *
+ * The mirror of the slave's fast-exchange block (fast_exchange.h): before each RESULT the server sends an
+ * EXCHANGE reply, i32 present (0: no block, the proxy drops its mirror; else:) i32 get_ready, i32 set_ready,
+ * i32 set_clears_get, i32 tables (1: the slot tables follow: u32 n_vr, n_vr i32 input slots, n_vr i32 output
+ * slots; 0: the proxy keeps the ones it has), u32 n (0 unless get_ready), n f64 outputs. The Real inputs the
+ * proxy served from its mirror travel as DEFERRED_SET (u32 n, n u32 value references, n f64 values) in front
+ * of its next request, in the same write; the server answers it with nothing. */
 #ifndef FLEXARM_PROXY_WIRE_H
 #define FLEXARM_PROXY_WIRE_H
 
@@ -31,7 +38,8 @@ enum {
     OP3_INSTANTIATE = 40, OP3_ENTER_INITIALIZATION, OP3_ENTER_CONFIGURATION, OP3_EXIT_CONFIGURATION,
     OP3_ENTER_STEP, OP3_DO_STEP, OP3_GET_VALUES, OP3_SET_VALUES, OP3_DIRECTIONAL_DERIVATIVE,
     OP3_OUTPUT_DERIVATIVES,
-    REPLY_LOG = 100, REPLY_RESULT = 101
+    OP_DEFERRED_SET = 60,
+    REPLY_LOG = 100, REPLY_RESULT = 101, REPLY_EXCHANGE = 102
 };
 
 /* FMI 3.0 value types of OP3_GET_VALUES / OP3_SET_VALUES, and their item sizes (String: u32 length + bytes) */

@@ -24,6 +24,9 @@ from harness.master import fmi_log  # the one process-wide logger: fmpy keeps on
 
 ROOT = Path(__file__).resolve().parents[2]
 CACHE = ROOT / "dist" / "cache"  # trajectories and compiled kernels, shared by every build of the checkout
+# s: the limit of a test whose setup may build the portable FMUs (the bundle from nothing in a fresh clone:
+# measured 80 s warm, over 300 s cold with the other worker and other jobs busy on the 2 cores)
+PORTABLE_BUILD_TIMEOUT = 1200
 NOMINAL = PAPER_ARM.replace(payload_mass=0.0)
 
 LOG = fmi_log().messages  # (instance, status, category, message)
