@@ -125,3 +125,28 @@ def test_fmi3_bad_input(fmi3_fmus):
     assert any("tau[2]" in m and "nan" in m for _, m in MESSAGES[mark:]), MESSAGES[mark:]
     for s in (C, P):
         s.freeInstance()
+
+
+def test_fmi3_resource_path_not_of_this_fmu_is_refused(fmi3_fmus):
+    """A resourcePath that is not the FMU's resources folder gives NULL and a line naming it (pythonfmu3 would
+    find no slave class and leave its interpreter broken); the folder itself, with or without the trailing
+    slash FMI 3.0 asks for, instantiates."""
+    from pathlib import Path
+
+    from fmpy import read_model_description
+    from fmpy.fmi3 import FMU3Slave, fmi3IntermediateUpdateCallback, fmi3LogMessageCallback
+    d = H.extract(fmi3_fmus["plant"]["path"])
+    md = read_model_description(d)
+    s = FMU3Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier, instanceName="r3")
+    log = fmi3LogMessageCallback(_log)
+    folder = (Path(d) / "resources").resolve().as_posix()
+    for path, accepted in (("/nonexistent/resources/", False), (f"{folder}/../nonexistent", False), ("", False),
+                           (f"{folder}/", True), (folder, True)):
+        mark = len(MESSAGES)
+        instance = s.fmi3InstantiateCoSimulation(b"r3", md.instantiationToken.encode(), path.encode(), False, True,
+                                                 False, False, None, 0, None, log, fmi3IntermediateUpdateCallback())
+        assert bool(instance) == accepted, path
+        if accepted:
+            s.fmi3FreeInstance(instance)
+        else:
+            assert any(status == 3 and "resourcePath" in m and path in m for status, m in MESSAGES[mark:]), MESSAGES[mark:]

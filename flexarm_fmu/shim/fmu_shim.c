@@ -8,7 +8,8 @@
  *      max(real status, worst logged status). That lets a pythonfmu setter reject a value with fmi2Error.
  *   2. after an fmi2Fatal, refuses further calls and skips the real fmi2FreeInstance (pythonfmu double free).
  *   3. checks what pythonfmu would dereference blindly and answers fmi2Error with a log line instead: a NULL
- *      component, NULL arrays with n > 0, NULL callbacks or resources, a Model Exchange instantiation, and the
+ *      component, NULL arrays with n > 0, NULL callbacks or resources, a resource location that is not this
+ *      FMU's resources folder (resource_folder.h), a Model Exchange instantiation, and the
  *      FMU state handles: it keeps the handles this instance created (fmi2GetFMUstate, fmi2DeSerializeFMUstate)
  *      and refuses any other (NULL, freed, another instance's) in fmi2SetFMUstate, fmi2FreeFMUstate and the
  *      serialisation calls; fmi2FreeFMUstate sets the handle to NULL (a second free is then a no-op, FMI 2.0),
@@ -30,6 +31,7 @@
 #include "shim_python.h"
 #include "fmi2Functions.h"
 #include "fast_exchange.h"
+#include "resource_folder.h"
 
 typedef struct {
     fmi2Component real;
@@ -109,6 +111,14 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
                           : "fmuResourceLocation and fmuGUID must not be NULL");
         return NULL;
     }
+    char folder[4096], location[4200];
+    if (!resource_folder(resources, 1, folder, sizeof folder)) {
+        functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
+                          "fmi2Instantiate: fmuResourceLocation \"%s\" is not this FMU's resources folder (a file "
+                          "URI of the extracted FMU's resources folder, e.g. file:///tmp/fmu/resources)", resources);
+        return NULL;
+    }
+    snprintf(location, sizeof location, "file://%s", folder);
     if (!f) f = (fmi2InstantiateTYPE *)shim_sym("fmi2Instantiate");
     if (!f) {
         functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError", "%s", g_err);
@@ -123,7 +133,7 @@ FMI2_Export fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuT
     w->logging_on = loggingOn != fmi2False;
     snprintf(w->name, sizeof w->name, "%s", name);
     w->instantiating = 1;
-    w->real = f(name, fmuType, guid, resources, &w->cb, visible, fmi2True);
+    w->real = f(name, fmuType, guid, location, &w->cb, visible, fmi2True);
     w->instantiating = 0;
     if (!w->real) {
         if (w->missing[0]) {

@@ -23,9 +23,10 @@
  *      released the Python objects (cleanPyObject) and would release them again.
  *   4. checks what pythonfmu3 would dereference blindly: a NULL instance, NULL arrays with n > 0, nValues
  *      other than nValueReferences (every variable is a scalar; the wrapper writes nValues results from a
- *      list of nValueReferences), NULL instance name, token or resource path (fmi3InstantiateCoSimulation
- *      returns NULL), NULL output pointers of fmi3DoStep (which sets eventHandlingNeeded and earlyReturn to
- *      false: the wrapper leaves them unset), and the FMU state handles as the FMI 2.0 shim does: it keeps the
+ *      list of nValueReferences), NULL instance name, token or resource path, or a resource path that is not
+ *      this FMU's resources folder (resource_folder.h; fmi3InstantiateCoSimulation returns NULL), NULL output
+ *      pointers of fmi3DoStep (which sets eventHandlingNeeded and earlyReturn to false: the wrapper leaves
+ *      them unset), and the FMU state handles as the FMI 2.0 shim does: it keeps the
  *      handles this instance created (fmi3GetFMUState, fmi3DeserializeFMUState) and refuses any other (NULL,
  *      freed, another instance's); fmi3FreeFMUState sets the handle to NULL (a NULL handle is ignored,
  *      FMI 3.0), fmi3FreeInstance frees the handles still held, fmi3SerializeFMUState checks the buffer size,
@@ -47,6 +48,7 @@
 #include "shim_python.h"
 #include "fmi3Functions.h"
 #include "fast_exchange.h"
+#include "resource_folder.h"
 
 typedef struct {
     fmi3Instance real;
@@ -181,6 +183,16 @@ FMI3_Export fmi3Instance fmi3InstantiateCoSimulation(
             logMessage(instanceEnvironment, fmi3Error, "logStatusError",
                        "fmi3InstantiateCoSimulation: instanceName, instantiationToken and resourcePath must not be "
                        "NULL (nor requiredIntermediateVariables with nRequiredIntermediateVariables > 0)");
+        return NULL;
+    }
+    char folder[4096];
+    if (!resource_folder(resourcePath, 0, folder, sizeof folder)) {
+        if (logMessage) {
+            char line[4400];
+            snprintf(line, sizeof line, "fmi3InstantiateCoSimulation: resourcePath \"%.4096s\" is not this FMU's "
+                     "resources folder (the path of the extracted FMU's resources folder)", resourcePath);
+            logMessage(instanceEnvironment, fmi3Error, "logStatusError", line);
+        }
         return NULL;
     }
     if (!f) f = (fmi3InstantiateCoSimulationTYPE *)shim_sym("fmi3InstantiateCoSimulation");

@@ -276,6 +276,31 @@ def case_model_exchange_refused(role):
         assert any(needle in msg for *_, msg in H.messages(mark)), H.messages(mark)
 
 
+def case_resources_not_of_this_fmu(role):
+    """A resource location that is not this FMU's resources folder (missing, on another host, relative, not a
+    file URI) gives NULL and a line naming it, never a crash; every form RFC 8089 has for the folder itself,
+    and its plain path, instantiates."""
+    from pathlib import Path
+    from urllib.parse import quote
+
+    from fmpy import read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    md = read_model_description(DIRS[role])
+    s = FMU2Slave(guid=md.guid, unzipDirectory=DIRS[role], modelIdentifier=md.coSimulation.modelIdentifier,
+                  instanceName="res")
+    folder = (Path(DIRS[role]) / "resources").resolve().as_posix()
+    for location in ("file:///nonexistent/resources", f"file://otherhost{folder}", "file://relative/resources",
+                     "http://example.org/resources", "", f"file://{folder}/../../nonexistent"):
+        mark = len(H.LOG)
+        component = s.fmi2Instantiate(b"res", 1, md.guid.encode(), location.encode(), ctypes.byref(H.CALLBACKS), 0, 1)
+        assert not component, f"instantiated from {location!r}"
+        assert any("fmuResourceLocation" in msg and location in msg for *_, msg in H.messages(mark)), H.messages(mark)
+    for location in (Path(folder).as_uri(), f"file://localhost{quote(folder)}", f"file:{quote(folder)}", folder):
+        component = s.fmi2Instantiate(b"res", 1, md.guid.encode(), location.encode(), ctypes.byref(H.CALLBACKS), 0, 1)
+        assert component, f"refused {location!r}"
+        s.fmi2FreeInstance(component)
+
+
 def case_errors_without_logging(role):
     """With logging off the host still gets fmi2Error (and the error line)."""
     s, vr = new(role, init=False)
