@@ -22,7 +22,11 @@ from scipy.optimize import brentq, minimize
 
 class WorkspaceError(ValueError):
     """The requested tip path is not one the arm can follow: it leaves the reachable annulus or passes through
-    a kinematic singularity (the arm stretched out or folded back)."""
+    a kinematic singularity (the arm stretched out or folded back). ``time``: where on the path (s), if known."""
+
+    def __init__(self, message: str, time: float | None = None):
+        super().__init__(message)
+        self.time = time
 
 
 def check_reachable(lengths, points, times=None) -> None:
@@ -38,7 +42,8 @@ def check_reachable(lengths, points, times=None) -> None:
         where = "" if times is None else f" at t = {float(np.asarray(times)[k]):.3g} s"
         side = f"the arm reaches {reach:.6g} m" if distance[k] >= reach else f"the arm cannot come closer than {inner:.6g} m"
         raise WorkspaceError(f"the path is out of reach: its point ({points[k, 0]:.6g}, {points[k, 1]:.6g}) m{where} "
-                             f"is {distance[k]:.6g} m from the base and {side}")
+                             f"is {distance[k]:.6g} m from the base and {side}",
+                             None if times is None else float(np.asarray(times)[k]))
 
 
 DEFAULT_DAMPING = 1e-3
@@ -371,8 +376,7 @@ def inverse_kinematics(lengths, trajectory, times, damping: float = DEFAULT_DAMP
         raise WorkspaceError(
             f"the path passes through a kinematic singularity: at t = {times[k]:.4g} s the smallest singular "
             f"value of the Jacobian is {sigma_min[k]:.3g} m/rad, below the DLS damping {damping:g} m (the arm is "
-            f"stretched out or folded back there)"
-        )
+            f"stretched out or folded back there)", float(times[k]))
 
     def solve(rhs):
         return np.linalg.solve(gram, rhs[..., None])[..., 0]

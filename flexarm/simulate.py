@@ -255,15 +255,16 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
     )
 
 
-def _circle_from_metadata(trajectory: Trajectory | None) -> CircleTrajectory | None:
+def _path_from_metadata(trajectory: Trajectory | None):
+    """The tip path a trajectory's metadata records (flexarm.paths), None where it records none."""
+    from .paths import path_from_metadata
+
     metadata = trajectory.metadata if trajectory is not None and isinstance(trajectory.metadata, dict) else {}
-    data, duration = metadata.get("circle"), metadata.get("duration_s")
-    if not isinstance(data, dict) or duration is None:
+    if "duration_s" not in metadata or not ("circle" in metadata or "path" in metadata):
         return None
     try:
-        return CircleTrajectory(duration=duration,
-                                **{k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()})
-    except (TypeError, ValueError):
+        return path_from_metadata(metadata)
+    except (KeyError, TypeError, ValueError):
         return None
 
 
@@ -293,7 +294,7 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
     plant_params = plant_params or PAPER_ARM
     settings = settings or ControllerSettings()
     if variant == "rigid":
-        circle = circle or _circle_from_metadata(trajectory_si) or CircleTrajectory()
+        circle = circle or _path_from_metadata(trajectory_si) or CircleTrajectory()
         if times is None:
             if trajectory_si is not None:
                 times = trajectory_si.times
@@ -315,7 +316,7 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
         from .inversion import solve_payload_family
         from .payload import PayloadController
 
-        family = family or solve_payload_family(nominal, ADAPTIVE_PAYLOADS, _circle_from_metadata(trajectory),
+        family = family or solve_payload_family(nominal, ADAPTIVE_PAYLOADS, _path_from_metadata(trajectory),
                                                 base=trajectory)
         controller = PayloadController(family, settings, lead=settings.lead(step), payload_mass=0.0,
                                        estimation=True)

@@ -28,8 +28,11 @@ format_version       int     ``FORMAT_VERSION``; files of any other version are 
 package_version      str     ``flexarm.__version__`` of the writer
 arm                  object  ``ArmParameters.to_dict()`` of the model the inversion used
 arm_hash             str     ``ArmParameters.parameter_hash()`` of ``arm`` (checked on load)
-duration_s           number  duration T of the circle (s), > 0
-circle               object  keys ``centre``, ``diameter``, ``start``, ``direction``, ``revolutions``
+duration_s           number  duration T of the tip path (s), > 0
+circle or path       object  the tip path, exactly one of the two keys: ``circle`` (the paper's kind) with keys
+                             ``centre``, ``diameter``, ``start``, ``direction``, ``revolutions``; or ``path``
+                             (any other, ``flexarm.paths``) with key ``kind`` ("line", "move", "waypoints" or
+                             "samples") and the kind's own keys (``start``/``end``, ``waypoints`` or ``samples``)
 dls_damping_m        number  damping of the damped-least-squares inverse kinematics (m), >= 0
 ilc                  object  ILC settings and results; keys ``settings`` (object), ``trials`` (int >= 0),
                              ``residual`` (number)
@@ -72,9 +75,11 @@ FORMAT_VERSION = 1
 GRID_TOLERANCE = 1e-9
 """Allowed deviation of a sample time from the uniform grid, relative to the step h."""
 
-_REQUIRED_METADATA = ("format_version", "package_version", "arm", "arm_hash", "duration_s", "circle",
-                      "dls_damping_m", "ilc", "window_s")
+_REQUIRED_METADATA = ("format_version", "package_version", "arm", "arm_hash", "duration_s", "dls_damping_m", "ilc",
+                      "window_s")
 _CIRCLE_KEYS = ("centre", "diameter", "start", "direction", "revolutions")
+_PATH_KEYS = {"line": ("start", "end"), "move": ("start", "end"), "waypoints": ("waypoints",),
+              "samples": ("samples",)}
 _INVERSION_KEYS = ("model", "n_elements", "fixed_interface_modes", "gamma_slope_weight", "output")
 
 
@@ -113,8 +118,15 @@ def _check_metadata(metadata) -> ArmParameters:
     if not (_is_number(metadata["dls_damping_m"]) and metadata["dls_damping_m"] >= 0.0):
         raise TrajectoryFileError(f"metadata dls_damping_m = {metadata['dls_damping_m']!r} must be a finite "
                                   f"number >= 0")
-    for key, keys in (("circle", _CIRCLE_KEYS), ("ilc", ("settings", "trials", "residual")),
-                      ("window_s", ("pre", "post"))):
+    if ("circle" in metadata) == ("path" in metadata):
+        raise TrajectoryFileError("metadata must have exactly one of the keys circle and path (the tip path), "
+                                  f"has {'both' if 'circle' in metadata else 'neither'}")
+    path = metadata.get("path")
+    if path is not None and not (isinstance(path, dict) and path.get("kind") in _PATH_KEYS):
+        raise TrajectoryFileError(f"metadata path must be a JSON object with kind one of {', '.join(_PATH_KEYS)}, "
+                                  f"got {path!r:.200}")
+    path_keys = ("circle", _CIRCLE_KEYS) if path is None else ("path", _PATH_KEYS[path["kind"]])
+    for key, keys in (path_keys, ("ilc", ("settings", "trials", "residual")), ("window_s", ("pre", "post"))):
         if not isinstance(metadata[key], dict):
             raise TrajectoryFileError(f"metadata {key} must be a JSON object (dict), got {metadata[key]!r}")
         missing = _missing(metadata[key], keys)
@@ -174,15 +186,15 @@ def _metadata_json(metadata: dict) -> str:
         raise TrajectoryFileError(f"metadata is not JSON-serialisable: {exc}") from None
 
 
-def make_metadata(arm: ArmParameters, *, duration_s: float, circle: dict, dls_damping_m: float, ilc: dict,
-                  window_s: dict, **extra) -> dict:
+def make_metadata(arm: ArmParameters, *, duration_s: float, dls_damping_m: float, ilc: dict, window_s: dict,
+                  **extra) -> dict:
     """Metadata for a trajectory computed for ``arm``: the required keys (versions and arm hash filled in)
-    plus ``extra``, in the JSON form a file returns."""
+    plus ``extra`` (among them the tip path, ``circle`` or ``path``), in the JSON form a file returns."""
     from . import __version__  # late: flexarm/__init__ defines it after importing its submodules
 
     metadata = {"format_version": FORMAT_VERSION, "package_version": __version__, "arm": arm.to_dict(),
-                "arm_hash": arm.parameter_hash(), "duration_s": duration_s, "circle": circle,
-                "dls_damping_m": dls_damping_m, "ilc": ilc, "window_s": window_s, **extra}
+                "arm_hash": arm.parameter_hash(), "duration_s": duration_s, "dls_damping_m": dls_damping_m,
+                "ilc": ilc, "window_s": window_s, **extra}
     return json.loads(_metadata_json(metadata))
 
 
@@ -400,7 +412,7 @@ FAMILY_KIND = "flexarm payload family"
 
 def check_family(members, path=None) -> list[Trajectory]:
     """The members of a payload family sorted by payload; :class:`TrajectoryFileError` unless each is a valid
-    trajectory, their payloads are distinct, and they share the time grid, the circle and every other arm
+    trajectory, their payloads are distinct, and they share the time grid, the tip path and every other arm
     parameter (stage 1 of one arm and motion at several tip payloads)."""
     members = sorted(members, key=lambda tr: tr.arm.payload_mass)
     if not members:
@@ -426,10 +438,10 @@ def check_family(members, path=None) -> list[Trajectory]:
                                       path)
         if trajectory.times.shape != first.times.shape or not np.array_equal(trajectory.times, first.times):
             raise TrajectoryFileError(f"{label} has another time grid than the member at {payloads[0]!r} kg", path)
-        for key in ("circle", "duration_s", "window_s"):
-            if trajectory.metadata[key] != first.metadata[key]:
-                raise TrajectoryFileError(f"{label} has {key} = {trajectory.metadata[key]!r}, the member at "
-                                          f"{payloads[0]!r} kg {first.metadata[key]!r}", path)
+        for key in ("circle", "path", "duration_s", "window_s"):
+            if trajectory.metadata.get(key) != first.metadata.get(key):
+                raise TrajectoryFileError(f"{label} has {key} = {trajectory.metadata.get(key)!r:.200}, the member "
+                                          f"at {payloads[0]!r} kg {first.metadata.get(key)!r:.200}", path)
     return members
 
 

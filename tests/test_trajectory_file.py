@@ -227,9 +227,19 @@ def test_unparsable_metadata(tmp_path, traj):
 
 def test_missing_metadata_keys_are_named(tmp_path, traj):
     path = tmp_path / "keys.npz"
-    metadata = {k: v for k, v in traj.metadata.items() if k not in ("circle", "window_s")}
+    metadata = {k: v for k, v in traj.metadata.items() if k not in ("dls_damping_m", "window_s")}
     write_raw(path, arrays_of(traj), metadata)
-    assert "metadata is missing required key(s): circle, window_s" in load_error(path)
+    assert "metadata is missing required key(s): dls_damping_m, window_s" in load_error(path)
+    metadata = {k: v for k, v in traj.metadata.items() if k != "circle"}
+    write_raw(path, arrays_of(traj), metadata)
+    assert "exactly one of the keys circle and path (the tip path), has neither" in load_error(path)
+    write_raw(path, arrays_of(traj), {**traj.metadata, "path": {"kind": "line", "start": [9, 3], "end": [8, 3]}})
+    assert "has both" in load_error(path)
+    metadata = {**metadata, "path": {"kind": "line", "start": [9, 3]}}
+    write_raw(path, arrays_of(traj), metadata)
+    assert "metadata path is missing key(s): end" in load_error(path)
+    write_raw(path, arrays_of(traj), {**metadata, "path": {"kind": "spiral"}})
+    assert "metadata path must be a JSON object with kind one of line, move, waypoints, samples" in load_error(path)
     metadata = {**traj.metadata, "ilc": {"settings": {}}}
     write_raw(path, arrays_of(traj), metadata)
     assert "metadata ilc is missing key(s): trials, residual" in load_error(path)

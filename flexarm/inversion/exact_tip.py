@@ -59,14 +59,14 @@ class StableInversion:
     decay_rate: float  # slowest decay rate of the internal dynamics along the path (1/s)
 
 
-def stable_inversion(inversion: InversionModel, circle, ik, settings: InversionSettings = InversionSettings(),
+def stable_inversion(inversion: InversionModel, reference, ik, settings: InversionSettings = InversionSettings(),
                      decay_rate: float = math.nan) -> StableInversion:
     """Stage 1 on one inversion model and output: the IK solution ``ik`` (Eqs. 1-3, on the grid ik.times) ->
     bounded q_f (Eq. 6) -> q_rd, tau_ff (Eq. 7); for the modified joint angles with the exact-tip outer loop
     of the module docstring."""
     p, model = settings, inversion.model
     times = ik.times
-    desired = circle.evaluate(times).position
+    desired = reference.evaluate(times).position
     n = model.n_links
     if not model.n_elastic:
         output = _ModifiedJointAngles(model, ik.y, ik.y_dot, ik.y_ddot)
@@ -100,7 +100,7 @@ def stable_inversion(inversion: InversionModel, circle, ik, settings: InversionS
         ratio = _deflection_ratio(model, sol.qf)
         if len(tip_errors) > 1 and ratio.max() > EARLY_REFUSAL * p.max_deflection_ratio:
             link = int(np.argmax(ratio))
-            raise MotionTooFastError("deflection beyond the limit", link + 1, float(ratio[link]), circle.duration)
+            raise MotionTooFastError("deflection beyond the limit", link + 1, float(ratio[link]), reference.duration)
         if tip_error <= p.tip_tol and final:
             return _finish(inversion, times, output, sol.joints, (sol.qf, sol.qf_dot, sol.qf_ddot), desired,
                            trials, history, decay_rate)

@@ -31,9 +31,9 @@ class Stage1Figures:
     rigid_error_m: float | None = None  # max tip error of the rigid-inverse baseline replayed the same way
 
 
-def stage1_figures(trajectory, circle=None, *, replays: bool = True) -> Stage1Figures:
+def stage1_figures(trajectory, path=None, *, replays: bool = True) -> Stage1Figures:
     """The acceptance figures of ``trajectory``; with ``replays``, also the open-loop replays of its tau_ff and
-    of the rigid-inverse baseline for ``circle`` (the trajectory's reference) on its inversion model."""
+    of the rigid-inverse baseline for ``path`` (the trajectory's reference) on its inversion model."""
     arm = trajectory.arm
     model = build_model(arm)
     q = np.concatenate([trajectory.q_rd, trajectory.q_f], axis=1)
@@ -41,11 +41,11 @@ def stage1_figures(trajectory, circle=None, *, replays: bool = True) -> Stage1Fi
     poles = internal_dynamics_poles(model, trajectory.q_rd[0])
     replay = {}
     if replays:
-        if circle is None:
-            raise ValueError("the replays need the trajectory's circle")
+        if path is None:
+            raise ValueError("the replays need the trajectory's path")
         inversion = trajectory_inversion_model(trajectory)
         replay_tip, replay_error = open_loop_replay(inversion, trajectory)
-        rigid = rigid_inverse_trajectory(arm, circle, trajectory.times, trajectory.metadata["dls_damping_m"])
+        rigid = rigid_inverse_trajectory(arm, path, trajectory.times, trajectory.metadata["dls_damping_m"])
         _, rigid_error = open_loop_replay(inversion, rigid)
         replay = {"replay_tip": replay_tip, "replay_error_m": float(replay_error.max()),
                   "rigid_error_m": float(rigid_error.max())}

@@ -262,12 +262,12 @@ def output_candidates(params: ArmParameters, settings: InversionSettings = Inver
             + [(models[-1], w, "exact-tip") for w in exact_weights])
 
 
-def _screening_path(ik, circle, samples: int = 120):
+def _screening_path(ik, reference, samples: int = 120):
     """``samples`` IK samples spread over the motion [0, T] and the tip reference there."""
-    inside = np.flatnonzero((ik.times >= 0.0) & (ik.times <= circle.duration))
+    inside = np.flatnonzero((ik.times >= 0.0) & (ik.times <= reference.duration))
     pick = inside[np.linspace(0, inside.size - 1, min(samples, inside.size)).astype(int)]
     path = type(ik)(*(a[pick] for a in ik))
-    return path, circle.evaluate(path.times).position
+    return path, reference.evaluate(path.times).position
 
 
 def _label(screen: OutputScreen) -> str:

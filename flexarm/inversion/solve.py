@@ -12,8 +12,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..ik import DEFAULT_DAMPING, inverse_kinematics
+from ..ik import DEFAULT_DAMPING, WorkspaceError, inverse_kinematics
 from ..params import PAPER_ARM, ArmParameters
+from ..paths import path_metadata, summary, where
 from ..payload import PayloadFamily
 from ..reference import CircleTrajectory
 from ..trajectory import Trajectory, make_metadata
@@ -22,36 +23,41 @@ from .outputs import _label, _screening_path, inversion_model, output_candidates
 from .settings import (QUASI_STATIC_REFUSAL, WINDOW_END_TOLERANCE, ImpasseError, InversionError, InversionSettings,
                        MotionTooFastError)
 
-def _grid(circle, settings: InversionSettings, pre: float, post: float) -> np.ndarray:
-    return np.arange(-pre, circle.duration + post + 0.5 * settings.step, settings.step)
+def _grid(path, settings: InversionSettings, pre: float, post: float) -> np.ndarray:
+    return np.arange(-pre, path.duration + post + 0.5 * settings.step, settings.step)
 
 
-def _solve(params: ArmParameters, circle, damping: float, settings: InversionSettings):
+def _solve(params: ArmParameters, path, damping: float, settings: InversionSettings):
     """The stage-1 solution for the first admissible candidate that converges, and the screens of the
     candidates tried up to it."""
     pre, post = settings.pre_window, settings.post_window
     for _attempt in range(3):  # lengthen the rest windows if the tails have not died out
-        times = _grid(circle, settings, pre, post)
-        ik = inverse_kinematics(params.lengths, circle, times, damping=damping)
+        times = _grid(path, settings, pre, post)
+        try:
+            ik = inverse_kinematics(params.lengths, path, times, damping=damping)
+        except WorkspaceError as exc:
+            if exc.time is None or not where(path, exc.time):
+                raise
+            raise WorkspaceError(f"{exc}{where(path, exc.time)}", exc.time) from None
         if params.n_elements == 0:
-            return stable_inversion(inversion_model(params), circle, ik, settings), []
+            return stable_inversion(inversion_model(params), path, ik, settings), []
         window = replace(settings, pre_window=pre, post_window=post)
-        path, desired = _screening_path(ik, circle)
+        screening, desired = _screening_path(ik, path)
         # Candidates in order of preference, screened one at a time: the first admissible one that converges.
         screens, result, failures, impasses = [], None, 0, 0
         for modes, weight, output in output_candidates(params, window):
-            screen = screen_output(inversion_model(params, modes, weight, output), path, desired, settings.step,
-                                   window)
+            screen = screen_output(inversion_model(params, modes, weight, output), screening, desired,
+                                   settings.step, window)
             screens.append(screen)
             quasi_static = screen.quasi_static_ratio
             if np.any(quasi_static > QUASI_STATIC_REFUSAL * settings.max_deflection_ratio):
                 link = int(np.argmax(quasi_static))
                 raise MotionTooFastError("quasi-static deflection beyond the limit", link + 1,
-                                         float(quasi_static[link]), circle.duration)
+                                         float(quasi_static[link]), path.duration)
             if screen.reason is not None:
                 continue
             try:
-                result = stable_inversion(screen.inversion, circle, ik, window, screen.decay_rate)
+                result = stable_inversion(screen.inversion, path, ik, window, screen.decay_rate)
                 break
             except MotionTooFastError:
                 raise
@@ -68,7 +74,7 @@ def _solve(params: ArmParameters, circle, damping: float, settings: InversionSet
         if np.any(result.deflection_ratio > settings.max_deflection_ratio):
             link = int(np.argmax(result.deflection_ratio))
             raise MotionTooFastError("deflection beyond the limit", link + 1, float(result.deflection_ratio[link]),
-                                     circle.duration)
+                                     path.duration)
         ends = (np.abs(result.qf[0]).max(initial=0.0), np.abs(result.qf[-1]).max(initial=0.0))
         if max(ends) <= WINDOW_END_TOLERANCE:
             return result, screens
@@ -80,28 +86,23 @@ def _solve(params: ArmParameters, circle, damping: float, settings: InversionSet
 
 
 
-def _circle_text(circle) -> str:
-    turns = f"{circle.revolutions:g} revolution{'s' if circle.revolutions != 1 else ''}"
-    return f"{turns} of the {circle.diameter:g} m circle"
-
-
-def shortest_valid_duration(params: ArmParameters, circle, damping: float | None = None,
+def shortest_valid_duration(params: ArmParameters, path, damping: float | None = None,
                             settings: InversionSettings = InversionSettings(), max_steps: int = 8,
                             known_ratio: float | None = None):
-    """Shortest duration T (s) of ``circle`` whose stable inversion keeps every link's tip deflection within
+    """Shortest duration T (s) of ``path`` whose stable inversion keeps every link's tip deflection within
     ``settings.max_deflection_ratio`` of its length, and the deflection ratio there.
 
     Deflection from inertial loads scales like 1/T^2 along a fixed path (every joint acceleration and squared
     rate does); the dynamic part of the response makes it only approximately so. Fixed point
     T <- T sqrt(ratio(T) / (0.99 limit)) on the solved deflection, stopped within 3 % below the limit.
-    ``known_ratio``: the deflection ratio already found at ``circle.duration`` (a refusal's), not solved again."""
+    ``known_ratio``: the deflection ratio already found at ``path.duration`` (a refusal's), not solved again."""
     damping = DEFAULT_DAMPING if damping is None else damping
     limit = settings.max_deflection_ratio
-    duration, ratio, best = circle.duration, known_ratio, None
+    duration, ratio, best = path.duration, known_ratio, None
     for _ in range(max_steps):
         if ratio is None:
             try:
-                result, _ = _solve(params, replace(circle, duration=duration), damping, settings)
+                result, _ = _solve(params, replace(path, duration=duration), damping, settings)
                 ratio = float(result.deflection_ratio.max())
                 best = (duration, ratio) if best is None or duration < best[0] else best
             except MotionTooFastError as exc:
@@ -116,42 +117,41 @@ def shortest_valid_duration(params: ArmParameters, circle, damping: float | None
                          f"{last[1] * 100:.3g} % of a link's length)")
 
 
-def build_trajectory(params: ArmParameters = PAPER_ARM, circle=None, damping: float | None = None,
+def build_trajectory(params: ArmParameters = PAPER_ARM, path=None, damping: float | None = None,
                      settings: InversionSettings = InversionSettings()) -> Trajectory:
-    """Stage 1 end to end: the trajectory file's content for the nominal arm ``params`` (paper Sec. 4.1).
+    """Stage 1 end to end: the trajectory file's content for the nominal arm ``params`` along the tip ``path``
+    (default the paper's circle of Sec. 4.1; any path of ``flexarm.paths``).
 
-    Raises ``flexarm.ik.WorkspaceError`` if the circle is out of reach, ``MotionTooFastError`` (with the
+    Raises ``flexarm.ik.WorkspaceError`` if the path is out of reach, ``MotionTooFastError`` (with the
     shortest valid duration) if it deforms a link beyond the model's validity, ``ImpasseError`` if no
     admissible output exists."""
-    circle = CircleTrajectory() if circle is None else circle
+    path = CircleTrajectory() if path is None else path
     damping = DEFAULT_DAMPING if damping is None else damping
     try:
-        result, screens = _solve(params, circle, damping, settings)
+        result, screens = _solve(params, path, damping, settings)
     except MotionTooFastError as exc:
-        shortest, _ = shortest_valid_duration(params, circle, damping, settings, known_ratio=exc.ratio)
-        if shortest <= circle.duration:
-            raise InversionError(f"stage 1 failed at T = {circle.duration:g} s with link {exc.link} deflecting "
+        shortest, _ = shortest_valid_duration(params, path, damping, settings, known_ratio=exc.ratio)
+        if shortest <= path.duration:
+            raise InversionError(f"stage 1 failed at T = {path.duration:g} s with link {exc.link} deflecting "
                                  f"{exc.ratio * 100:.3g} % of its length, although T = {shortest:.4g} s stays within "
                                  f"{settings.max_deflection_ratio * 100:g} %") from None
         raise MotionTooFastError(
-            f"the motion is too fast for this arm: at T = {circle.duration:g} s ({_circle_text(circle)}) link "
+            f"the motion is too fast for this arm: at T = {path.duration:g} s ({summary(path)}) link "
             f"{exc.link} would deflect {exc.ratio * 100:.3g} % of its length; the small-deformation model "
             f"(Sec. 2.2) is valid to {settings.max_deflection_ratio * 100:g} %; the shortest valid T is "
-            f"{math.ceil(shortest * 100) / 100:.2f} s", exc.link, exc.ratio, circle.duration, shortest) from None
+            f"{math.ceil(shortest * 100) / 100:.2f} s", exc.link, exc.ratio, path.duration, shortest) from None
     inversion = result.inversion
     qf, qf_dot, qf_ddot = (inversion.to_nodal(a) for a in (result.qf, result.qf_dot, result.qf_ddot))
     ends = max(float(np.abs(qf[0]).max(initial=0.0)), float(np.abs(qf[-1]).max(initial=0.0)))
     times = result.times
     metadata = make_metadata(
-        params, duration_s=circle.duration,
-        circle={"centre": list(circle.centre), "diameter": circle.diameter, "start": list(circle.start),
-                "direction": circle.direction, "revolutions": circle.revolutions},
-        dls_damping_m=damping,
+        params, duration_s=path.duration,
+        **path_metadata(path), dls_damping_m=damping,
         ilc={"settings": {"tol": settings.ilc.tol, "residual_tol": settings.ilc.residual_tol,
                           "max_trials": settings.ilc.max_trials},
              "trials": int(sum(result.ilc_trials)), "residual": result.residual,
              "trials_per_tip_correction": result.ilc_trials, "history": result.ilc_history},
-        window_s={"pre": float(-times[0]), "post": float(times[-1] - circle.duration)},
+        window_s={"pre": float(-times[0]), "post": float(times[-1] - path.duration)},
         step_s=settings.step, tip_error_m=result.tip_error, window_end_elastic=ends,
         inversion={**inversion.describe(), "decay_rate_1_s": result.decay_rate,
                    "max_deflection_ratio": result.deflection_ratio.tolist(),
@@ -160,7 +160,7 @@ def build_trajectory(params: ArmParameters = PAPER_ARM, circle=None, damping: fl
                       result.tip_desired, metadata)
 
 
-def solve_payload_family(arm: ArmParameters, payloads, circle=None, settings: InversionSettings | None = None,
+def solve_payload_family(arm: ArmParameters, payloads, path=None, settings: InversionSettings | None = None,
                          base: Trajectory | None = None):
     """Stage 1 (``build_trajectory``) for ``arm`` carrying each of ``payloads`` (kg), as a
     ``flexarm.payload.PayloadFamily``; ``base``: an already solved member (its payload is not solved again).
@@ -170,6 +170,6 @@ def solve_payload_family(arm: ArmParameters, payloads, circle=None, settings: In
     members = [] if base is None else [base]
     done = {tr.arm.payload_mass for tr in members}
     settings = settings or InversionSettings()
-    members += [build_trajectory(arm.replace(payload_mass=float(m)), circle, settings=settings)
+    members += [build_trajectory(arm.replace(payload_mass=float(m)), path, settings=settings)
                 for m in sorted(set(map(float, payloads)) - done)]
     return PayloadFamily(members)

@@ -66,23 +66,25 @@ def cmd_modes(args) -> int:
 
 def cmd_trajectory(args) -> int:
     from flexarm.inversion import build_trajectory, stage1_figures
+    from flexarm.paths import summary
     from flexarm.trajectory import save_trajectory
 
-    params, circle, settings = options.arm_and_circle(args)
+    params, path, settings = options.arm_and_path(args)
     if args.out:
         options.writable_file(args.out, (".npz",))
     if args.plot:
         options.writable_dir(args.plot)
     start = time.perf_counter()
-    trajectory = build_trajectory(params, circle, settings=settings)
+    trajectory = build_trajectory(params, path, settings=settings)
     wall = time.perf_counter() - start
-    figures = stage1_figures(trajectory, circle)
+    figures = stage1_figures(trajectory, path)
     record = trajectory.metadata["inversion"]
+    key = "circle" if "circle" in trajectory.metadata else "path"
     result = {
-        "duration_s": circle.duration,
+        "duration_s": path.duration,
         "n_elements": params.n_elements,
         "arm": params.to_dict(),
-        "circle": trajectory.metadata["circle"],
+        key: trajectory.metadata[key],
         "inversion": {key: record[key] for key in ("model", "fixed_interface_modes", "coordinates_per_link",
                                                   "gamma_slope_weight", "output", "decay_rate_1_s")},
         "window_s": list(figures.window_s),
@@ -105,10 +107,8 @@ def cmd_trajectory(args) -> int:
     if args.json:
         print(json.dumps(result))
         return 0
-    turns = f"{circle.revolutions:g} revolution(s) {'ccw' if circle.direction > 0 else 'cw'}"
-    print(f"stage 1: {params.n_links}-link arm, circle of {circle.diameter:g} m about ({circle.centre[0]:g}, "
-          f"{circle.centre[1]:g}), {turns} in T = {circle.duration:g} s, window [{trajectory.t_start:g}, "
-          f"{trajectory.t_end:g}] s, n_e = {params.n_elements} ({wall:.1f} s)")
+    print(f"stage 1: {params.n_links}-link arm, {summary(path)} in T = {path.duration:g} s, window "
+          f"[{trajectory.t_start:g}, {trajectory.t_end:g}] s, n_e = {params.n_elements} ({wall:.1f} s)")
     modes = record["fixed_interface_modes"]
     model_text = "nodal model" if modes is None else f"Craig-Bampton model, {modes} fixed-interface modes per link"
     print(f"  inverted: {record['output']} output on the {model_text}, Gamma slope weight "
@@ -117,7 +117,7 @@ def cmd_trajectory(args) -> int:
     print("  max elastic tip deflection per link: "
           + ", ".join(f"{w * 1e3:.1f} mm" for w in result["max_tip_deflection_m"]))
     print(f"  iterative learning: {result['ilc_iterations']} trials, Eq. 5 elastic residual {result['residual']:.2e}; "
-          f"exact FEM tip {result['tip_error_max_m']:.2e} m off the circle")
+          f"exact FEM tip {result['tip_error_max_m']:.2e} m off the path")
     print(f"  open-loop replay (tau_ff only): max exact tip error {result['replay_tip_error_max_m'] * 1e3:.3g} mm")
     print(f"  rigid inverse baseline:          max exact tip error {result['rigid_tip_error_max_m'] * 1e3:.3g} mm")
     for key in ("file", "plots"):

@@ -1,4 +1,4 @@
-"""What several commands share: the arm and circle options, the FMU folder, argument checks.
+"""What several commands share: the arm and tip path options, the FMU folder, argument checks.
 
 One name per concept in every command: ``--arm NAME=VALUE`` is a field of the arm (``flexarm.params
 .ArmParameters``), ``--set COMPONENT.NAME=VALUE`` an FMU start value, ``--fmus DIR`` the folder of built FMUs a
@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 from pathlib import Path
 
 from flexarm_fmu import interface
@@ -67,10 +68,34 @@ def writable_file(path, suffixes: tuple[str, ...]) -> Path:
     return file
 
 
-# ----------------------------------------------------------------------------------------- arm and circle
-def add_arm_options(parser: argparse.ArgumentParser, elements_default: int | None = 2) -> None:
-    """The options that choose the arm (the paper scenario ``PAPER_ARM`` by default), the stage-1 circle and
-    the inversion model."""
+# --------------------------------------------------------------------------------------- arm and tip path
+CIRCLE_OPTIONS = {"centre": "--centre", "diameter": "--diameter", "revolutions": "--revolutions", "start": "--start"}
+PATH_FLAGS = ("--path", "--line", "--move")
+
+
+class _PathOption(argparse.Action):
+    """--path FILE [T], --line X0 Y0 X1 Y1 [T], --move X0 Y0 X1 Y1 [T]: appended to ``args.paths`` as (flag,
+    values) in command-line order, so that a build bakes its trajectories in the order they are given."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        count = 1 if option_string == "--path" else 4
+        if len(values) not in (count, count + 1):
+            parser.error(f"{option_string} takes {self.metavar[0] if count == 1 else 'X0 Y0 X1 Y1'} and an optional "
+                         f"duration T in s, got {len(values)} value(s): {' '.join(values)}")
+        if option_string != "--path" or len(values) == 2:
+            try:
+                numbers = [float(v) for v in values[1 if option_string == "--path" else 0:]]
+            except ValueError:
+                parser.error(f"{option_string} {' '.join(values)}: not numbers")
+            if not all(map(math.isfinite, numbers)) or (len(values) == count + 1 and not numbers[-1] > 0):
+                parser.error(f"{option_string} {' '.join(values)}: the coordinates must be finite (m) and T > 0 (s)")
+        namespace.paths = [*(getattr(namespace, "paths", None) or []), (option_string, list(values))]
+
+
+def add_arm_options(parser: argparse.ArgumentParser, elements_default: int | None = 2, several_paths: bool = False) -> None:
+    """The options that choose the arm (the paper scenario ``PAPER_ARM`` by default), the stage-1 tip path (the
+    circle, a line, a move or a path file; ``several_paths``: the circle then any number of further paths) and the
+    inversion model."""
     parser.add_argument("--elements", type=int, default=elements_default,
                         help=f"Hermite elements per link n_e (default {elements_default or 'see the command'})")
     parser.add_argument("--arm", dest="arm_set", action="append", default=[], metavar="NAME=VALUE",
@@ -78,7 +103,21 @@ def add_arm_options(parser: argparse.ArgumentParser, elements_default: int | Non
                              "lengths=4.5,4.0,3.5 (the number of lengths sets the number of links; per-link fields "
                              "not given keep their values, added links repeat the last one's)")
     parser.add_argument("--duration", type=positive_float, default=None,
-                        help=f"circle duration T in s (default {DEFAULT_DURATION_S:g})")
+                        help=f"duration T of the motion in s (default {DEFAULT_DURATION_S:g}; a t,x,y path file keeps "
+                             "its own time)")
+    which = ("beside the circle (repeatable, baked in the order given: trajectory_index 1, 2, ...)" if several_paths
+             else "instead of the circle")
+    parser.add_argument("--path", dest="paths", action=_PathOption, nargs="+", metavar=("FILE", "T"), default=[],
+                        help=f"a tip path from a CSV file {which}: header x,y (waypoints joined by a smooth spline, "
+                             "rest to rest over T) or t,x,y (samples, rest at both ends; T rescales their time); "
+                             "docs/stage1.md")
+    parser.add_argument("--line", dest="paths", action=_PathOption, nargs="+", metavar=("X0 Y0 X1 Y1", "T"),
+                        default=[], help=f"a straight line from (X0, Y0) to (X1, Y1) m {which}: constant speed over "
+                                         "the middle half of T, smooth (9th-order) speed ramps over the first and last "
+                                         "quarter")
+    parser.add_argument("--move", dest="paths", action=_PathOption, nargs="+", metavar=("X0 Y0 X1 Y1", "T"),
+                        default=[], help=f"a rest-to-rest point-to-point move from (X0, Y0) to (X1, Y1) m {which}, "
+                                         "along the straight segment with the circle's 9th-order law over T")
     parser.add_argument("--centre", type=float, nargs=2, metavar=("X", "Y"), default=None,
                         help="circle centre in m (default {:g} {:g})".format(*DEFAULT_CENTRE_M))
     parser.add_argument("--diameter", type=positive_float, default=None,
@@ -118,11 +157,13 @@ def _arm_value(name: str, text: str):
     return values[0] if len(values) == 1 and name not in ("lengths", "gravity") else values
 
 
-def arm_and_circle(args, base=None):
-    """(arm, circle, stage-1 settings) the options describe; ``base``: the arm before the options (default the
-    paper scenario ``PAPER_ARM``)."""
+def arm_and_paths(args, base=None):
+    """(arm, tip paths, stage-1 settings) the options describe: the paths are the circle followed by every
+    --path/--line/--move in the order given; ``base``: the arm before the options (default the paper scenario
+    ``PAPER_ARM``). Every path file is read and checked here, before any work."""
     from flexarm.inversion import InversionSettings
     from flexarm.params import PAPER_ARM
+    from flexarm.paths import SegmentPath, read_path_file
     from flexarm.reference import CircleTrajectory
 
     arm = base or PAPER_ARM
@@ -138,11 +179,35 @@ def arm_and_circle(args, base=None):
     centre = tuple(args.centre) if args.centre is not None else DEFAULT_CENTRE_M
     diameter = args.diameter if args.diameter is not None else DEFAULT_DIAMETER_M
     start = tuple(args.start) if args.start is not None else (centre[0] + diameter / 2, centre[1])
+    duration = args.duration if args.duration is not None else DEFAULT_DURATION_S
     circle = CircleTrajectory(centre=centre, diameter=diameter, start=start,
                               direction=1 if args.direction == "ccw" else -1,
                               revolutions=args.revolutions if args.revolutions is not None else 1.0,
-                              duration=args.duration if args.duration is not None else DEFAULT_DURATION_S)
-    return arm, circle, InversionSettings(modes=args.modes)
+                              duration=duration)
+    paths = [circle]
+    for flag, values in getattr(args, "paths", []):
+        own = float(values[-1]) if len(values) in (2, 5) else None
+        if flag == "--path":
+            paths.append(read_path_file(values[0], own if own is not None else args.duration))
+        else:
+            numbers = [float(v) for v in values[:4]]
+            paths.append(SegmentPath(flag[2:], numbers[:2], numbers[2:], own if own is not None else duration))
+    return arm, paths, InversionSettings(modes=args.modes)
+
+
+def arm_and_path(args, base=None):
+    """(arm, tip path, stage-1 settings) of a command that solves one path: the circle, or the one
+    --path/--line/--move given instead of it (with a circle option beside it, or more than one, refused)."""
+    arm, paths, settings = arm_and_paths(args, base)
+    if len(paths) > 2:
+        raise ValueError(f"{' '.join(flag for flag, _ in args.paths)}: this command solves one tip path; "
+                         "flexarm build takes several")
+    if len(paths) == 2:
+        circle = [flag for dest, flag in {**CIRCLE_OPTIONS, "direction": "--direction"}.items()
+                  if getattr(args, dest) not in (None, "ccw")]
+        if circle:
+            raise ValueError(f"{', '.join(circle)} describe(s) the circle; {args.paths[0][0]} gives another path")
+    return arm, paths[-1], settings
 
 
 # ------------------------------------------------------------------------------------------------- FMUs

@@ -19,13 +19,13 @@ FMU_VARIANTS = {"robust": {}, "feedforward": {"feedback": False}, "adaptive": {"
 VARIANTS = ("rigid", "feedforward", "robust", "adaptive")  # flexarm.simulate.VARIANTS (checked by a test)
 COUPLINGS = ("gauss-seidel", "jacobi")
 # The options only one engine reads (argparse dest: flag). The fmu engine runs built FMUs; the in-process loop
-# computes its own trajectory from the arm and circle options and has no FMU start values, master step or coupling.
+# computes its own trajectory from the arm and tip path options and has no FMU start values, master step or coupling.
 ENGINE_OPTIONS = {
     "fmu": {"fmus": "--fmus", "step": "--step", "coupling": "--coupling", "fmi": "--fmi", "out": "--out",
             "set": "--set", "scenario": "--scenario"},
     "inprocess": {"elements": "--elements", "arm_set": "--arm", "duration": "--duration", "centre": "--centre",
                   "diameter": "--diameter", "direction": "--direction", "revolutions": "--revolutions",
-                  "start": "--start", "modes": "--modes", "rest": "--rest"},
+                  "start": "--start", "modes": "--modes", "rest": "--rest", "paths": "--path/--line/--move"},
 }
 _parsers = {}
 
@@ -35,7 +35,7 @@ def register(commands) -> None:
                                                "process (Figs. 7-10)")
     sim.add_argument("--engine", choices=["fmu", "inprocess"], default="fmu",
                      help="fmu (default): the built FMUs with the fmpy master; inprocess: the same loop without FMI, "
-                          "on the arm and circle of the options")
+                          "on the arm and tip path of the options")
     options.add_fmus_option(sim)
     sim.add_argument("--variant", choices=VARIANTS, default="robust",
                      help="robust (Eq. 8, default), feedforward (Eq. 7 alone), adaptive (payload estimated online), "
@@ -142,8 +142,8 @@ def _simulate_inprocess(args) -> int:
     from flexarm.simulate import run_variant
     from harness.results import length_text
 
-    params, circle, settings = options.arm_and_circle(args)
-    trajectory = build_trajectory(params, circle, settings=settings)
+    params, path, settings = options.arm_and_path(args)
+    trajectory = build_trajectory(params, path, settings=settings)
     result = run_variant(args.variant, args.payload, trajectory, plant_params=params, extra_rest=args.rest)
     metrics = _variant_metrics(result)
     metrics["geometry"] = params.geometry
