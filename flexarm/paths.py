@@ -214,7 +214,8 @@ class WaypointPath:
         return _compose([self._spline(u, nu) for nu in range(5)], law)
 
     def describe(self) -> dict:
-        return {"kind": "waypoints", "waypoints": [list(p) for p in self.waypoints]}
+        return {"kind": "waypoints", "waypoints": [list(p) for p in self.waypoints],
+                **({"source": self.source} if self.source else {})}
 
     def summary(self) -> str:
         first, last = self.waypoints[0], self.waypoints[-1]
@@ -306,7 +307,8 @@ class SampledPath:
         return ReferenceSample(values[0], *(np.where(inside, v, 0.0) for v in values[1:]))
 
     def describe(self) -> dict:
-        return {"kind": "samples", "samples": [list(row) for row in self.samples]}
+        return {"kind": "samples", "samples": [list(row) for row in self.samples],
+                **({"source": self.source} if self.source else {})}
 
     def summary(self) -> str:
         first, last = self.samples[0], self.samples[-1]
@@ -373,9 +375,9 @@ def path_from_metadata(metadata: dict):
     if kind in ("line", "move"):
         return SegmentPath(kind, record["start"], record["end"], duration)
     if kind == "waypoints":
-        return WaypointPath(tuple(map(tuple, record["waypoints"])), duration)
+        return WaypointPath(tuple(map(tuple, record["waypoints"])), duration, source=record.get("source", ""))
     if kind == "samples":
-        return SampledPath(tuple(map(tuple, record["samples"])), duration)
+        return SampledPath(tuple(map(tuple, record["samples"])), duration, source=record.get("source", ""))
     raise PathError(f"unknown path kind {kind!r}")
 
 

@@ -10,7 +10,12 @@ trajectory itself, the paper's robust controller). tau is direct feedthrough: it
 dq set last whenever it is read, at the controller's current time, with the same feedforward lead as
 ``flexarm.simulate.simulate_closed_loop`` (half the DefaultExperiment step).
 
-The trajectory's clock: the trajectory starts at the experiment's start time (fmi2SetupExperiment,
+Several trajectories: a build may bake further tip paths beside the first (``build["trajectories"]``: files
+``trajectory_K.npz``, ``payload_family_K.npz``); the Integer parameter ``trajectory_index`` (fixed, default 0)
+selects the one loaded at initialisation. An index past the baked ones is refused when set (fmi2Error naming the
+variable and value), like any invalid parameter.
+
+The trajectory's clock: the selected trajectory starts at the experiment's start time (fmi2SetupExperiment,
 fmi3EnterInitializationMode), shifted by ``time_offset``, so a master may start at 0, -0.5 s or anywhere.
 
 Input timing: masters that exchange every output after the step (fmpy Jacobi, libcosim, Ecos, a parallel FMU
@@ -48,7 +53,7 @@ from flexarm.payload import (PayloadController, PayloadControllerOutputs, Payloa
 from flexarm.prediction import DelayCompensator
 from flexarm.trajectory import TrajectoryFileError, load_family, load_trajectory
 
-from . import glue
+from . import glue, interface
 
 # measurement_time matches the controller's time (or the step before) to this fraction of the step: both come
 # from the master's clock, which may round differently in the two FMUs (sums of steps, ~1e-12 s)
@@ -65,8 +70,12 @@ class RobustController(glue.FlexarmSlave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self.description = ("Robust control law (Eq. 8) with the stable-inversion feedforward (Eq. 7) of the "
-                            "paper's circle; tau is direct feedthrough of q, dq")
+        self._baked = self.build["trajectories"]
+        listing = "; ".join(f"{k}: {entry['path']} in T = {entry['duration_s']:g} s"
+                            for k, entry in enumerate(self._baked))
+        self.description = ("Robust control law (Eq. 8) with the stable-inversion feedforward (Eq. 7) of the baked "
+                            f"trajectories, selected by trajectory_index ({listing}); tau is direct feedthrough of "
+                            "q, dq")
         self.q, self.dq = self.input_view("q"), self.input_view("dq")
         self.measurement_time = self.input_view("measurement_time")
         self._t0 = self._time = float(self.build["start_time"])
@@ -79,6 +88,7 @@ class RobustController(glue.FlexarmSlave):
         self._reported = set()
         self._compensator = None  # DelayCompensator of the nominal model and trajectory, once a delay is seen
         self._nominal_trajectory = None  # (nominal arm, stage-1 trajectory) the compensator is built from
+        self._t_start = float(self.build["start_time"])  # the loaded trajectory's first sample time (s)
         variables = self.interface_variables().items()
         self._tau_vrs = frozenset(vr for vr, v in variables if v.signal.name == "tau")
         self._reset_delay_tracking()
@@ -94,12 +104,27 @@ class RobustController(glue.FlexarmSlave):
         return {"Kp": float(defaults.Kp), "Kv": float(defaults.Kv), "feedforward": True, "feedback": True,
                 "time_offset": 0.0, "feedforward_lead": float(defaults.lead(build["step_size"])),
                 "input_delay_steps": -1,
-                "payload_mass": float(build["nominal_arm"]["payload_mass"]), "payload_estimation": False}
+                "payload_mass": float(build["nominal_arm"]["payload_mass"]), "payload_estimation": False,
+                "trajectory_index": 0}
 
     def initial_inputs(self, build):
         return np.concatenate([np.array(build["q0"], float), np.zeros(self.n_links), [build["start_time"]]])
 
     # ------------------------------------------------------------------------------------ glue hooks
+    def _set_parameter(self, v, value):
+        count = len(self._baked)
+        if v.signal.name == "trajectory_index" and interface.accepts(v.signal, value) and value >= count:
+            msg = (f"{v.name} = {value!r} rejected: this FMU carries {count} trajectories, index 0 .. {count - 1} "
+                   f"(keeping {self.parameters[v.name]!r}; {self.REJECTED_CONSEQUENCE})")
+            self._rejected[v.name] = msg
+            self.rep.error(msg)
+            self._parameters_changed()
+            return
+        super()._set_parameter(v, value)
+        if v.signal.name == "trajectory_index" and self._reference is not None:
+            self._reference = None  # another trajectory: loaded at the end of initialisation
+            self._init_error = None
+
     def _parameters_changed(self):
         self._controller = self._outputs = None
         self._estimator_state = None  # a new controller starts its estimate from payload_mass
@@ -192,7 +217,7 @@ class RobustController(glue.FlexarmSlave):
 
     def _trajectory_time(self) -> float:
         """The controller's time on the trajectory's clock: the trajectory starts at the experiment's start."""
-        return self._time - self._t0 + float(self.build["start_time"]) + self.parameters["time_offset"]
+        return self._time - self._t0 + self._t_start + self.parameters["time_offset"]
 
     def _joint_state(self, t):
         """(q, dq) for Eq. 8 at t: the inputs, or the state predicted from them if they are a step old."""
@@ -252,20 +277,23 @@ class RobustController(glue.FlexarmSlave):
         return self._load_trajectory()
 
     def _load_trajectory(self):
-        path = os.path.join(self.resources, self.build["trajectory"])
+        index = self.parameters["trajectory_index"]
+        baked = self._baked[index]
+        path = os.path.join(self.resources, baked["trajectory"])
         try:
             nominal = ArmParameters.from_dict(self.build["nominal_arm"])
             trajectory = load_trajectory(path, expected_arm=nominal)
             members = [trajectory]
-            if self.build.get("payload_family"):
-                members += load_family(os.path.join(self.resources, self.build["payload_family"]), nominal)
+            if baked["payload_family"]:
+                members += load_family(os.path.join(self.resources, baked["payload_family"]), nominal)
             self._reference = PayloadFamily(members)
             # the one-step prediction for masters one step behind runs on the nominal model and the
             # nominal trajectory's elastic state (it corrects itself by the last prediction's miss)
             self._nominal_trajectory, self._compensator = (nominal, trajectory), None
             self._controller = self._outputs = None
             self._init_error = None
-            self.rep.info(f"trajectory {path} loaded: [{trajectory.t_start}, {trajectory.t_end}] s, "
+            self._t_start = trajectory.t_start
+            self.rep.info(f"trajectory {index} ({baked['path']}) {path} loaded: [{trajectory.t_start}, {trajectory.t_end}] s, "
                           f"{len(trajectory.times)} samples, arm hash {nominal.parameter_hash()[:16]}; payload "
                           f"family {self._reference.payloads.tolist()} kg")
         except TrajectoryFileError as exc:
@@ -281,6 +309,8 @@ class RobustController(glue.FlexarmSlave):
     def _exit_initialisation(self):
         if self._init_error:
             return self.rep.error(self._init_error)
+        if self._reference is None and not self._rejected:  # trajectory_index set again in initialisation mode
+            return self._load_trajectory()
         return True
 
     def _fmu_time(self):

@@ -89,6 +89,8 @@ VALUE_RULES = {
                  lambda v: 1 <= v <= MAX_ELEMENTS),
     "geometry": (" or ".join(map(repr, GEOMETRIES)), lambda v: v in GEOMETRIES),
     "delay": ("-1 (from measurement_time), 0 or 1", lambda v: v in (-1, 0, 1)),
+    # the upper end is the build's: the controller refuses an index past its baked trajectories itself
+    "index": ("an integer from 0 to the number of baked trajectories - 1", lambda v: v >= 0),
 }
 
 
@@ -181,6 +183,9 @@ CONTROLLER = (
     _scalar("measurement_time", "Real", "input", "continuous", "the instant q, dq were measured (connect the "
             "plant's measurement_time): with input_delay_steps = -1 it tells whether they are current or one "
             "step old", "s"),
+    _scalar("trajectory_index", "Integer", "parameter", "fixed", "which baked stage-1 trajectory the controller "
+            "follows: 0 the first (the circle), 1, 2, ... the further paths of the build (listed in the FMU's "
+            "documentation; the plant's q0 must be that trajectory's start)", rule="index"),
 )
 
 

@@ -33,8 +33,25 @@ def fmu_loop(plant_fmu, controller_fmu, payload_kg: float = 0.0, step: float = 1
     ``stop_time``), the
     plant's ``payload_mass`` set to ``payload_kg``; further start values per component in ``plant_start``,
     ``controller_start`` ({variable name: value}); ``max_wall_s``, ``pool`` (loaded instances reused between
-    runs): see ``harness.master.simulate_system``."""
+    runs): see ``harness.master.simulate_system``.
+
+    A ``trajectory_index`` of the controller other than 0 selects one of its further baked trajectories: the
+    plant then starts at that trajectory's q0 (unless ``plant_start`` sets it) and the run covers its window
+    (unless ``start_time`` or ``stop_time`` is given). An index the controller does not carry is left to the FMU
+    to refuse."""
     n = fmu_links(plant_fmu)
+    try:  # a start value may still be text (--set NAME=VALUE): the master types it by the model description
+        index = int((controller_start or {}).get("trajectory_index", 0))
+    except (TypeError, ValueError):
+        index = 0  # not an integer: left to the FMU to refuse
+    if index > 0:
+        from .fmu_build.info import build_config  # late: harness.fmu_build imports the FMU builder
+
+        baked = build_config(controller_fmu).get("trajectories", [])
+        if index < len(baked):
+            plant_start = {**{f"q0[{i + 1}]": v for i, v in enumerate(baked[index]["q0"])}, **(plant_start or {})}
+            if start_time is None and stop_time is None:
+                start_time, stop_time = baked[index]["window_s"]
     if fmu_links(controller_fmu) != n:
         raise ValueError(f"{plant_fmu} is a {n}-link plant, {controller_fmu} a {fmu_links(controller_fmu)}-link "
                          "controller")

@@ -71,6 +71,10 @@ RUN_BY = {
     "flexarm regress --fmus dist/paper":
         "tests/test_harness_regress.py::test_committed_references_pass_over_the_whole_window",
     "flexarm bench fmu": BENCHMARK,
+    "flexarm build --out dist/paths --line 9 3 6 4 6 --move 7 1.5 9.5 2.5 4 --path docs/paths/detour.csv 10":
+        "tests/test_fmu_trajectories.py::test_a_selected_trajectory_is_tracked_through_the_fmus",
+    "flexarm simulate --fmus dist/paths --set controller.trajectory_index=2":
+        "tests/test_fmu_trajectories.py::test_a_selected_trajectory_is_tracked_through_the_fmus",
     # docs/benchmarks.md
     "flexarm bench plant": BENCHMARK,
     "flexarm bench accuracy": BENCHMARK,

@@ -14,7 +14,7 @@ def register(commands) -> None:
     build = commands.add_parser("build", help="build the plant and controller FMUs (FMI 2.0 and 3.0), FlexArmLoop.fmu "
                                               "and FlexArmLoop.ssp")
     build.add_argument("--out", default=options.DEFAULT_FMUS, help="output directory (default dist/)")
-    options.add_arm_options(build, elements_default=None)
+    options.add_arm_options(build, elements_default=None, several_paths=True)
     build.add_argument("--plant-geometry", choices=GEOMETRIES, default=DEFAULT_PLANT_GEOMETRY,
                        help="the plant's link kinematics: quadratic (foreshortening, the default) or linear (the "
                             "paper's floating-frame model)")
@@ -25,7 +25,8 @@ def register(commands) -> None:
                        help="the plant's default payload_mass in kg, unknown to the controller (default: the arm's "
                             "payload_mass, known to both)")
     build.add_argument("--trajectory", metavar="FILE", help="bake this trajectory file (flexarm trajectory --out) "
-                                                            "into the controller instead of computing stage 1")
+                                                            "into the controller as trajectory 0 instead of computing "
+                                                            "stage 1 for the circle")
     build.add_argument("--payloads", default=None, metavar="KG,KG,...|START:STOP:COUNT",
                        help="the payload family the controller schedules its feedforward on (default 0,2.5,5)")
     build.add_argument("--cache", metavar="DIR", default=None,
@@ -56,18 +57,19 @@ def build_arguments(args) -> dict:
         if given:
             raise ValueError(f"{', '.join(given)} choose(s) stage 1; --trajectory FILE gives it already")
         nominal = load_trajectory(args.trajectory).arm
-        arm, _, _ = options.arm_and_circle(args, base=nominal)
+        arm, paths, settings = options.arm_and_paths(args, base=nominal)
         if arm != nominal.replace(n_elements=arm.n_elements):
             raise ValueError("--arm changes the arm the trajectory file was computed for; compute a new one")
         plant_arm = arm.replace(geometry=args.plant_geometry,
                                 payload_mass=arm.payload_mass if args.payload is None else args.payload)
-        return dict(trajectory=args.trajectory, plant_arm=plant_arm, cache_dir=cache, portable=args.portable)
-    arm, circle, settings = options.arm_and_circle(args)
+        return dict(trajectory=args.trajectory, more_paths=paths[1:], plant_arm=plant_arm, cache_dir=cache,
+                    settings=settings, portable=args.portable)
+    arm, paths, settings = options.arm_and_paths(args)
     nominal = arm.replace(geometry=args.inversion_geometry or args.plant_geometry)
     plant_arm = arm.replace(geometry=args.plant_geometry,
                             payload_mass=arm.payload_mass if args.payload is None else args.payload)
-    return dict(nominal=nominal, circle=circle, plant_arm=plant_arm, cache_dir=cache, settings=settings,
-                payloads=payload_list(args.payloads), portable=args.portable)
+    return dict(nominal=nominal, circle=paths[0], more_paths=paths[1:], plant_arm=plant_arm, cache_dir=cache,
+                settings=settings, payloads=payload_list(args.payloads), portable=args.portable)
 
 
 def cmd_build(args) -> int:
@@ -82,6 +84,11 @@ def cmd_build(args) -> int:
     print(f"{built['ssp']}  (both FMUs, their connections and parameter values)")
     print(f"{built['loop']}  (plant and controller in one FMU, Gauss-Seidel inside)")
     plant, controller = (str(built["fmi2"][role]["path"]) for role in ("plant", "controller"))
+    from harness.fmu_build.info import build_config
+
+    for k, entry in enumerate(build_config(controller)["trajectories"]):
+        print(f"trajectory_index = {k}: {entry['path']}, T = {entry['duration_s']:g} s, window "
+              f"[{entry['window_s'][0]:g}, {entry['window_s'][1]:g}] s")
     print(f"{options.what_ran(plant, controller)}; plant payload {arguments['plant_arm'].payload_mass:g} kg; "
           f"total {built['seconds']:.1f} s")
     return 0

@@ -18,6 +18,8 @@ from pathlib import Path
 from pythonfmu.builder import FmuBuilder
 
 from flexarm.params import PAPER_ARM, ArmParameters
+from flexarm.paths import path_from_metadata
+from flexarm.paths import summary as path_summary
 from flexarm.reference import CircleTrajectory
 from flexarm.trajectory import load_trajectory
 from flexarm_fmu.interface import COMPONENTS, ROLES
@@ -45,15 +47,16 @@ PLATFORMS = ("linux64",)
 
 
 def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTrajectory | None = None, *,
-               trajectory=None, plant_arm: ArmParameters | None = None, cache_dir=None, library_dir=None,
-               which=ROLES, shim: bool = True, settings=None, fmi: int = 2,
+               more_paths=(), trajectory=None, plant_arm: ArmParameters | None = None, cache_dir=None,
+               library_dir=None, which=ROLES, shim: bool = True, settings=None, fmi: int = 2,
                payloads=DEFAULT_PAYLOADS, portable: bool = False) -> dict:
     """Build FlexArmPlant.fmu and RobustController.fmu into ``out_dir``.
 
     The controller bakes in the stage-1 trajectory of ``nominal`` (default ``PAPER_ARM`` without payload, with
     the plant's default geometry ``PLANT_GEOMETRY``)
     along ``circle`` (default ``CircleTrajectory()``), or the trajectory file ``trajectory`` (its arm is then
-    the nominal model). ``plant_arm``: the plant FMU's default parameters (default: the nominal arm with the
+    the nominal model); then one more trajectory of the same arm along each of ``more_paths`` (tip paths of
+    ``flexarm.paths``), selected by the controller's ``trajectory_index`` 1, 2, ... (0 is the first). ``plant_arm``: the plant FMU's default parameters (default: the nominal arm with the
     plant's default geometry, ``PLANT_GEOMETRY``); it starts at rest at the trajectory's first joint angles. ``cache_dir`` (default ``out_dir/cache``) keeps
     the trajectory and the compiled kernels between builds; ``library_dir``: the flexarm sources to vendor
     (default: the installed package); ``settings``: the stage-1 ``InversionSettings`` (default ones);
@@ -63,12 +66,14 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     stage 1 solved for each (none beyond the trajectory's own with a given trajectory file); ``portable``: each
     FMU carries the Python it runs on and runs it out of the host's process (``harness.fmu_build.portable``).
 
-    Returns {"plant": {...}, "controller": {...}, "trajectory": path, "seconds": s}, each FMU's entry with
+    Returns {"plant": {...}, "controller": {...}, "trajectory": path, "payload_family": path or None,
+    "more": [(trajectory path, payload family path or None), ...] of ``more_paths``, "seconds": s}, each FMU's entry with
     path, guid, package (the vendored library's name), seconds and warm_seconds (numba)."""
     start = time.perf_counter()
     out_dir = Path(out_dir)
     cache_dir = Path(cache_dir) if cache_dir else out_dir / "cache"
     family = None
+    file_given = trajectory is not None  # a trajectory file brings no payload family: nor do the paths beside it
     if trajectory is None:
         nominal = nominal or PAPER_ARM.replace(payload_mass=0.0, geometry=PLANT_GEOMETRY)
         trajectory = stage1_trajectory(nominal, circle or CircleTrajectory(), cache_dir, settings)
@@ -79,6 +84,11 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     trajectory = Path(trajectory)
     loaded = load_trajectory(trajectory)
     nominal = loaded.arm
+    more = []
+    for path in more_paths:
+        member = stage1_trajectory(nominal, path, cache_dir, settings)
+        others = set() if file_given else set(map(float, payloads)) - {float(nominal.payload_mass)}
+        more.append((member, payload_family(nominal, path, cache_dir, payloads, settings) if others else None))
     plant_arm = plant_arm or nominal.replace(geometry=PLANT_GEOMETRY)
     if plant_arm.n_elements < 1:
         raise ValueError(f"the plant FMU needs n_elements >= 1 (the plant arm has {plant_arm.n_elements})")
@@ -88,18 +98,20 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     config = {"start_time": loaded.t_start, "stop_time": loaded.t_end, "step_size": STEP_SIZE,
               "q0": [float(v) for v in loaded.q_rd[0]], "duration_s": loaded.metadata["duration_s"],
               "flexarm_version": library_version(dirs[LIBRARY]), "arm": plant_arm.to_dict()}
+    baked = [(trajectory, family), *more]
     extra = {"plant": {}, "controller": {"nominal_arm": nominal.to_dict(), "trajectory": "trajectory.npz",
-                                         "payload_family": "payload_family.npz" if family else None}}
-    result = {"trajectory": trajectory, "payload_family": family}
+                                         "payload_family": "payload_family.npz" if family else None,
+                                         "trajectories": [_baked_entry(k, *files) for k, files in enumerate(baked)]}}
+    result = {"trajectory": trajectory, "payload_family": family, "more": more}
     for role in which:
         result[role] = _build_one(role, out_dir, {**config, **extra[role]}, dirs, cache_dir,
-                                  (trajectory, family) if role == "controller" else None, shim, fmi, portable)
+                                  baked if role == "controller" else None, shim, fmi, portable)
     result["seconds"] = time.perf_counter() - start
     return result
 
 
 def build_all(out_dir, nominal: ArmParameters | None = None, circle: CircleTrajectory | None = None, *,
-              trajectory=None, plant_arm: ArmParameters | None = None, cache_dir=None, settings=None,
+              more_paths=(), trajectory=None, plant_arm: ArmParameters | None = None, cache_dir=None, settings=None,
               payloads=DEFAULT_PAYLOADS, portable: bool = False) -> dict:
     """What ``flexarm build`` writes into ``out_dir``: both FMUs (``build_fmus``, same arguments), their FMI 3.0
     versions in ``out_dir/fmi3``, the SSP ``FlexArmLoop.ssp`` and ``FlexArmLoop.fmu``, all of one build.
@@ -111,9 +123,10 @@ def build_all(out_dir, nominal: ArmParameters | None = None, circle: CircleTraje
     start = time.perf_counter()
     out_dir = Path(out_dir)
     cache_dir = Path(cache_dir) if cache_dir else out_dir / "cache"
-    common = dict(trajectory=trajectory, plant_arm=plant_arm, cache_dir=cache_dir, portable=portable)
+    common = dict(trajectory=trajectory, plant_arm=plant_arm, cache_dir=cache_dir, portable=portable,
+                  more_paths=more_paths, settings=settings, payloads=payloads)
     if trajectory is None:
-        common.update(nominal=nominal, circle=circle, settings=settings, payloads=payloads)
+        common.update(nominal=nominal, circle=circle)
     # the FMI 3.0 build after the FMI 2.0 one: it reuses its compiled kernels and trajectories from the cache
     fmi2 = build_fmus(out_dir, **common)
     fmi3 = build_fmus(out_dir / "fmi3", **common, fmi=3)
@@ -124,7 +137,25 @@ def build_all(out_dir, nominal: ArmParameters | None = None, circle: CircleTraje
     return {"fmi2": fmi2, "fmi3": fmi3, "ssp": Path(ssp), "loop": Path(loop), "seconds": time.perf_counter() - start}
 
 
-def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Path, trajectories: tuple | None,
+def _baked_entry(index: int, trajectory: Path, family: Path | None) -> dict:
+    """The controller's record of baked trajectory ``index``: its resource files and, for the documentation and
+    for a master that selects it, the path, its window and where the arm starts."""
+    loaded = load_trajectory(trajectory)
+    suffix = f"_{index}" if index else ""
+    metadata = loaded.metadata
+    return {"trajectory": f"trajectory{suffix}.npz", "payload_family": f"payload_family{suffix}.npz" if family else None,
+            "path": path_summary(path_from_metadata(metadata)), "duration_s": metadata["duration_s"],
+            "window_s": [loaded.t_start, loaded.t_end], "q0": [float(v) for v in loaded.q_rd[0]]}
+
+
+def _trajectory_list(entries: list[dict]) -> str:
+    """The baked trajectories in words, for the controller's documentation and model description."""
+    return " ".join(f"trajectory_index = {k}: {e['path']} in T = {e['duration_s']:g} s (window [{e['window_s'][0]:g}, "
+                    f"{e['window_s'][1]:g}] s; the plant starts at q0 = ({', '.join(f'{v:.6g}' for v in e['q0'])}) "
+                    f"rad)." for k, e in enumerate(entries))
+
+
+def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Path, trajectories: list | None,
                shim: bool, fmi: int = 2, portable: bool = False) -> dict:
     start = time.perf_counter()
     n_links = len(config["arm"]["lengths"])
@@ -134,15 +165,17 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         staging.mkdir()
         staged = stage(role, staging, dirs, config)
         files = list(staged["files"])
-        if trajectories is not None:
-            trajectory, family = trajectories
-            files.append(Path(shutil.copyfile(trajectory, staging / config["trajectory"])))
+        for (trajectory, family), entry in zip(trajectories or (), config.get("trajectories", ())):
+            files.append(Path(shutil.copyfile(trajectory, staging / entry["trajectory"])))
             if family is not None:
-                files.append(Path(shutil.copyfile(family, staging / config["payload_family"])))
+                files.append(Path(shutil.copyfile(family, staging / entry["payload_family"])))
         files += _host_requirements(staging, portable)
         built_from = (f"Built from flexarm {config['flexarm_version']}, vendored as {staged['library']}; "
                       f"trajectory window [{config['start_time']}, {config['stop_time']}] s, "
                       f"{n_links} links, n_elements = {config['arm']['n_elements']}.")
+        if trajectories is not None:
+            built_from += (f" {len(trajectories)} baked trajectories, selected by the Integer parameter "
+                           f"trajectory_index before initialisation: {_trajectory_list(config['trajectories'])}")
         if fmi == 3:
             imported = _imported_by(staged, cache_dir) if portable else None
             files += fmi3_fmus.prepare(staging, staged, dirs, cache_dir)
