@@ -101,9 +101,10 @@ def random_cases(count: int, seed: int) -> list[EnvelopeCase]:
     return cases
 
 
-def check_trajectory(arm: ArmParameters, circle: CircleTrajectory, trajectory) -> dict:
-    """The acceptance figures of a stage-1 trajectory (of ``arm`` for ``circle``) and whether each holds."""
-    computed = stage1_figures(trajectory, circle)
+def check_trajectory(arm: ArmParameters, path, trajectory) -> dict:
+    """The acceptance figures of a stage-1 trajectory (of ``arm`` along the tip ``path``: the circle or a path of
+    ``flexarm.paths``) and whether each holds."""
+    computed = stage1_figures(trajectory, path)
     figures = {"residual": computed.residual, "tip_error_m": computed.tip_error_m,
                "window_end_elastic": computed.window_end_elastic, "replay_error_m": computed.replay_error_m,
                "rigid_error_m": computed.rigid_error_m, "max_deflection_ratio": computed.max_deflection_ratio,

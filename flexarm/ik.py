@@ -316,7 +316,8 @@ def _path(lengths, y0, steps, targets, rates, mid_rates, damping_sq, tol, max_it
 
 def inverse_kinematics(lengths, trajectory, times, damping: float = DEFAULT_DAMPING, y0=None,
                        tol: float = 1e-9, max_iterations: int = 50) -> IKSolution:
-    """Joint trajectory y(t) that puts the tip on ``trajectory`` (e.g. the Sec. 4.1 circle) at ``times``.
+    """Joint trajectory y(t) that puts the tip on ``trajectory`` (the Sec. 4.1 circle or any path of
+    ``flexarm.paths``) at ``times``.
 
     ``trajectory`` is anything with ``evaluate(times)`` returning position, velocity, acceleration and jerk
     of shape (N, 2) (see :class:`flexarm.reference.CircleTrajectory`); ``times`` must be strictly

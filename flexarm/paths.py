@@ -322,9 +322,6 @@ class SampledPath:
         return f"between samples {i} and {i + 1}"
 
 
-TipPath = CircleTrajectory | SegmentPath | WaypointPath | SampledPath
-
-
 def read_path_file(path, duration: float | None = None) -> WaypointPath | SampledPath:
     """The path of a CSV file with a header: ``x,y`` (waypoints, m, traversed in ``duration`` s, default the
     circle's ``DEFAULT_DURATION``) or ``t,x,y`` (samples, s and m; ``duration`` rescales their time, None keeps
@@ -395,6 +392,6 @@ def where(path, t: float) -> str:
     return "" if isinstance(path, CircleTrajectory) else f" ({path.where(t)})"
 
 
-__all__ = ["PathError", "SegmentPath", "WaypointPath", "SampledPath", "TipPath", "cruise_law", "read_path_file",
+__all__ = ["PathError", "SegmentPath", "WaypointPath", "SampledPath", "cruise_law", "read_path_file",
            "path_metadata", "path_from_metadata", "summary", "where", "MAX_WAYPOINT_TURN_DEG", "MAX_SAMPLE_TURN_DEG",
            "MAX_CURVATURE_STEP", "REST_SPEED_RATIO"]

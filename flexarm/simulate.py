@@ -81,7 +81,7 @@ def _evaluation_seconds(model, q, qd, repeats: int = 21) -> float:
 
 
 def _motion_end(trajectory: Trajectory) -> float:
-    """End of the commanded motion: the circle duration T from the metadata, else the last time the
+    """End of the commanded motion: the tip path's duration T from the metadata, else the last time the
     desired tip moves."""
     metadata = trajectory.metadata if isinstance(trajectory.metadata, dict) else {}
     duration = metadata.get("duration_s", metadata.get("duration"))
@@ -283,7 +283,7 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
 
     plant_params: default ``PAPER_ARM`` (Table 1, n_e = 2, geared motors). ``trajectory_si``: the stable-inversion trajectory
     (required for "feedforward" and "robust"; its metadata["arm"] is the nominal model, else the plant
-    parameters without payload). "rigid" builds the rigid-inverse baseline for ``circle`` (default: from
+    parameters without payload). "rigid" builds the rigid-inverse baseline for ``circle`` (any tip path; default: from
     trajectory_si's metadata, else ``CircleTrajectory()``) on ``times`` (default: trajectory_si's grid, else
     [-rest, T + rest] at ``grid_step``). ``settings`` overrides the gains (the "feedforward" variant always
     has feedback off). "adaptive": ``family`` (a ``flexarm.payload.PayloadFamily`` containing trajectory_si's
