@@ -121,7 +121,11 @@ def plot_trajectory(trajectory, directory, replay_tip=None, *, motion_end=None) 
     ax.plot(trajectory.tip_desired[:, 0], trajectory.tip_desired[:, 1], "k-", lw=2, label="reference")
     if replay_tip is not None:
         ax.plot(replay_tip[:, 0], replay_tip[:, 1], "r--", lw=1, label="exact FEM tip, open loop")
-    ax.plot(*trajectory.tip_desired[0], "go", label="start / end")
+    start, end = trajectory.tip_desired[0], trajectory.tip_desired[-1]
+    closed = bool(np.allclose(start, end, atol=1e-9))  # the circle returns to its start; lines and moves do not
+    ax.plot(*start, "go", label="start / end" if closed else "start")
+    if not closed:
+        ax.plot(*end, "bs", label="end")
     ax.set_aspect("equal")
     ax.set_xlabel("X (m)")
     ax.set_ylabel("Y (m)")

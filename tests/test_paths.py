@@ -177,3 +177,24 @@ def test_cli_refuses_bad_path_options_in_one_line(tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert expected in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_build_bakes_the_circle_then_the_paths_in_the_order_given(tmp_path, capsys):
+    """flexarm build's trajectories: the circle (index 0), then every --move/--path/--line as given, each with its
+    own T or --duration; a bad path file is refused in one line before anything is built."""
+    from harness.cli.fmus import build_arguments
+    from harness.cli.main import build_parser
+
+    file = tmp_path / "w.csv"
+    file.write_text("x,y\n" + "".join(f"{x},{y}\n" for x, y in WAYPOINTS))
+    argv = ["build", "--out", str(tmp_path / "out"), "--duration", "10", "--move", "9", "3", "8", "3", "2",
+            "--path", str(file), "--line", "9", "3", "8", "3.5"]
+    arguments = build_arguments(build_parser().parse_args(argv))
+    assert arguments["circle"] == CircleTrajectory(duration=10.0)
+    assert arguments["more_paths"] == [SegmentPath("move", (9, 3), (8, 3), 2.0), WaypointPath(WAYPOINTS, 10.0),
+                                       SegmentPath("line", (9, 3), (8, 3.5), 10.0)]
+    file.write_text("x,y\n9,3\n")
+    assert main(["build", "--out", str(tmp_path / "out"), "--path", str(file)]) == 2
+    err = capsys.readouterr().err
+    assert "a waypoint path needs at least 2 waypoints, got 1" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out" / "RobustController.fmu").exists()

@@ -79,12 +79,16 @@ def cmd_trajectory(args) -> int:
     wall = time.perf_counter() - start
     figures = stage1_figures(trajectory, path)
     record = trajectory.metadata["inversion"]
-    key = "circle" if "circle" in trajectory.metadata else "path"
+    # the circle as the file records it; another path in words, with its record but for the samples of a
+    # t,x,y file (they are in the file's metadata)
+    recorded = ({"circle": trajectory.metadata["circle"]} if "circle" in trajectory.metadata else
+                {"path": {**{k: v for k, v in trajectory.metadata["path"].items() if k != "samples"},
+                          "summary": summary(path)}})
     result = {
         "duration_s": path.duration,
         "n_elements": params.n_elements,
         "arm": params.to_dict(),
-        key: trajectory.metadata[key],
+        **recorded,
         "inversion": {key: record[key] for key in ("model", "fixed_interface_modes", "coordinates_per_link",
                                                   "gamma_slope_weight", "output", "decay_rate_1_s")},
         "window_s": list(figures.window_s),
