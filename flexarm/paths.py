@@ -273,14 +273,14 @@ class SampledPath:
         for end, k in (("start", 0), ("end", -1)):
             if speed[k] > REST_SPEED_RATIO * speed.max():
                 raise PathError(f"{self._of()}the samples do not {end} at rest: {speed[k]:.3g} m/s over their "
-                                f"{'first' if k == 0 else 'last'} step against a peak of {speed.max():.3g} m/s (at most "
-                                f"{100 * REST_SPEED_RATIO:g} %); the path is clamped to rest at both ends")
+                                f"{'first' if k == 0 else 'last'} step against a peak of {speed.max():.3g} m/s (at "
+                                f"most {100 * REST_SPEED_RATIO:g} %); the path is clamped to rest at both ends")
         turns, valid = _turns(points)
         bad = np.flatnonzero(valid & (np.abs(turns) > math.radians(MAX_SAMPLE_TURN_DEG)))
         if bad.size:
             i = int(bad[np.argmax(np.abs(turns[bad]))]) + 1
-            raise PathError(f"{self._of()}the path turns by {math.degrees(abs(turns[i - 1])):.1f} deg at {self._at(i)}: "
-                            f"a corner (or samples too sparse for the curvature there; at most "
+            raise PathError(f"{self._of()}the path turns by {math.degrees(abs(turns[i - 1])):.1f} deg at "
+                            f"{self._at(i)}: a corner (or samples too sparse for the curvature there; at most "
                             f"{MAX_SAMPLE_TURN_DEG:g} deg per step); round the corner or sample more finely")
         # Menger curvature of each interior sample and its neighbours, signed by the turn
         chord = np.hypot(*(points[2:] - points[:-2]).T)
@@ -291,11 +291,12 @@ class SampledPath:
             jumps = np.flatnonzero(np.nan_to_num(change, nan=0.0) > limit)
             if jumps.size:
                 i = int(jumps[np.argmax(change[jumps])]) + 1
-                raise PathError(f"{self._of()}the curvature jumps from {curvature[i - 1]:.4g} to {curvature[i]:.4g} 1/m "
-                                f"between {self._at(i)} and sample {i + 1} (turning {math.degrees(abs(turns[i - 1])):.2f} "
-                                f"then {math.degrees(abs(turns[i])):.2f} deg): more than "
-                                f"{100 * MAX_CURVATURE_STEP:g} % of the path's largest curvature in one step, a jump in "
-                                f"the centripetal acceleration; blend the curvature in or sample more finely")
+                before, after = math.degrees(abs(turns[i - 1])), math.degrees(abs(turns[i]))
+                raise PathError(f"{self._of()}the curvature jumps from {curvature[i - 1]:.4g} to {curvature[i]:.4g} "
+                                f"1/m between {self._at(i)} and sample {i + 1} (turning {before:.2f} then {after:.2f} "
+                                f"deg): more than {100 * MAX_CURVATURE_STEP:g} % of the path's largest curvature in "
+                                f"one step, a jump in the centripetal acceleration; blend the curvature in or sample "
+                                f"more finely")
 
     def evaluate(self, t) -> ReferenceSample:
         t = _times(t)

@@ -293,7 +293,8 @@ class RobustController(glue.FlexarmSlave):
             self._controller = self._outputs = None
             self._init_error = None
             self._t_start = trajectory.t_start
-            self.rep.info(f"trajectory {index} ({baked['path']}) {path} loaded: [{trajectory.t_start}, {trajectory.t_end}] s, "
+            self.rep.info(f"trajectory {index} ({baked['path']}) {path} loaded: [{trajectory.t_start}, "
+                          f"{trajectory.t_end}] s, "
                           f"{len(trajectory.times)} samples, arm hash {nominal.parameter_hash()[:16]}; payload "
                           f"family {self._reference.payloads.tolist()} kg")
         except TrajectoryFileError as exc:

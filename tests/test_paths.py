@@ -1,6 +1,6 @@
 """Tip paths besides the circle (flexarm.paths): their derivatives and time laws, the refusals of corners,
 curvature jumps and unreachable points with where they are, and stage 1 along them at the corners of the
-envelope (short and long moves, both directions, near the workspace edge, a waypoint file)."""
+envelope (short and long moves, both directions, out to 11.57 m of the 12 m reach, a waypoint file)."""
 
 import math
 from dataclasses import replace
@@ -112,7 +112,8 @@ def test_sampled_corner_curvature_jump_and_motion_at_the_ends_are_refused_with_w
     u = 2.0 * s
     blend = [(ti, 9.0 - ui, 3.0) if ui <= 1 else (ti, 8.0 - math.sin(ui - 1), 2.0 + math.cos(ui - 1))
              for ti, ui in zip(t, u)]
-    with pytest.raises(PathError, match=r"curvature jumps from 0 to 0\.5 1/m between sample 39 \(t = 1\.95 s, .*\): more than 25 %"):
+    with pytest.raises(PathError, match=r"curvature jumps from 0 to 0\.5 1/m between sample 39 \(t = 1\.95 s, "
+                                        r".*\): more than 25 %"):
         SampledPath(blend)
     moving = [(ti, 9.0 - ti / 4, 3.0) for ti in t]
     with pytest.raises(PathError, match="do not start at rest: 0.25 m/s over their first step"):
@@ -127,6 +128,7 @@ STAGE1 = {
     "short move 0.2 m in 1 s": SegmentPath("move", (9.0, 3.0), (8.85, 3.13), 1.0),
     "long line 6.4 m in 8 s, right to left": SegmentPath("line", (10.0, 2.0), (4.0, 4.2), 8.0),
     "move near the workspace edge, outwards": SegmentPath("move", (9.0, 3.0), (11.3, 2.5), 3.0),
+    "the same move back, inwards": SegmentPath("move", (11.3, 2.5), (9.0, 3.0), 3.0),
     "waypoints, 4 s": PATHS["waypoints"],
 }
 
@@ -134,7 +136,7 @@ STAGE1 = {
 @pytest.mark.parametrize("name", list(STAGE1))
 def test_stage1_converges_along_paths(name):
     """The circle's acceptance (flexarm.envelope.check_trajectory): exact tip within 1e-6 m, replay within
-    1 mm, rigid baseline 10x worse; measured here: tip <= 1e-8 m, replay <= 1e-5 m."""
+    1 mm, rigid baseline 10x worse; measured here: tip <= 8e-9 m, replay <= 1.3e-6 m, rigid >= 4 cm."""
     path = STAGE1[name]
     trajectory = build_trajectory(PAPER_ARM, path)
     figures = check_trajectory(PAPER_ARM, path, trajectory)

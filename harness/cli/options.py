@@ -92,7 +92,8 @@ class _PathOption(argparse.Action):
         namespace.paths = [*(getattr(namespace, "paths", None) or []), (option_string, list(values))]
 
 
-def add_arm_options(parser: argparse.ArgumentParser, elements_default: int | None = 2, several_paths: bool = False) -> None:
+def add_arm_options(parser: argparse.ArgumentParser, elements_default: int | None = 2,
+                    several_paths: bool = False) -> None:
     """The options that choose the arm (the paper scenario ``PAPER_ARM`` by default), the stage-1 tip path (the
     circle, a line, a move or a path file; ``several_paths``: the circle then any number of further paths) and the
     inversion model."""

@@ -56,19 +56,21 @@ def build_fmus(out_dir, nominal: ArmParameters | None = None, circle: CircleTraj
     the plant's default geometry ``PLANT_GEOMETRY``)
     along ``circle`` (default ``CircleTrajectory()``), or the trajectory file ``trajectory`` (its arm is then
     the nominal model); then one more trajectory of the same arm along each of ``more_paths`` (tip paths of
-    ``flexarm.paths``), selected by the controller's ``trajectory_index`` 1, 2, ... (0 is the first). ``plant_arm``: the plant FMU's default parameters (default: the nominal arm with the
-    plant's default geometry, ``PLANT_GEOMETRY``); it starts at rest at the trajectory's first joint angles. ``cache_dir`` (default ``out_dir/cache``) keeps
-    the trajectory and the compiled kernels between builds; ``library_dir``: the flexarm sources to vendor
-    (default: the installed package); ``settings``: the stage-1 ``InversionSettings`` (default ones);
+    ``flexarm.paths``), selected by the controller's ``trajectory_index`` 1, 2, ... (0 is the first).
+    ``plant_arm``: the plant FMU's default parameters (default: the nominal arm with the plant's default
+    geometry, ``PLANT_GEOMETRY``); it starts at rest at the trajectory's first joint angles. ``cache_dir``
+    (default ``out_dir/cache``) keeps the trajectory and the compiled kernels between builds; ``library_dir``:
+    the flexarm sources to vendor (default: the installed package); ``settings``: the stage-1
+    ``InversionSettings`` (default ones);
     ``fmi``: 2, or 3 for the FMI 3.0 versions (``harness.fmu_build.fmi3_fmus``; they reuse the kernels an FMI 2.0 build
     of the same sources compiled into ``cache_dir``);
     ``payloads`` (kg): the payload family the controller schedules its feedforward on (``flexarm.payload``),
-    stage 1 solved for each (none beyond the trajectory's own with a given trajectory file); ``portable``: each
+    stage 1 solved for each and each path (none with a given trajectory file, for it or the paths); ``portable``: each
     FMU carries the Python it runs on and runs it out of the host's process (``harness.fmu_build.portable``).
 
     Returns {"plant": {...}, "controller": {...}, "trajectory": path, "payload_family": path or None,
-    "more": [(trajectory path, payload family path or None), ...] of ``more_paths``, "seconds": s}, each FMU's entry with
-    path, guid, package (the vendored library's name), seconds and warm_seconds (numba)."""
+    "more": [(trajectory path, payload family path or None), ...] of ``more_paths``, "seconds": s}, each FMU's
+    entry with path, guid, package (the vendored library's name), seconds and warm_seconds (numba)."""
     start = time.perf_counter()
     out_dir = Path(out_dir)
     cache_dir = Path(cache_dir) if cache_dir else out_dir / "cache"
@@ -143,7 +145,8 @@ def _baked_entry(index: int, trajectory: Path, family: Path | None) -> dict:
     loaded = load_trajectory(trajectory)
     suffix = f"_{index}" if index else ""
     metadata = loaded.metadata
-    return {"trajectory": f"trajectory{suffix}.npz", "payload_family": f"payload_family{suffix}.npz" if family else None,
+    return {"trajectory": f"trajectory{suffix}.npz",
+            "payload_family": f"payload_family{suffix}.npz" if family else None,
             "path": path_summary(path_from_metadata(metadata)), "duration_s": metadata["duration_s"],
             "window_s": [loaded.t_start, loaded.t_end], "q0": [float(v) for v in loaded.q_rd[0]]}
 
