@@ -87,6 +87,15 @@ def portable_fmi3_fmus(portable_fmus, tmp_path_factory, worker_id):
 
 
 @pytest.fixture(scope="session")
+def multi_trajectory_controller(built_fmus, tmp_path_factory, worker_id):
+    """The paper's controller with the two further paths ``fmuhelp.MORE_PATHS`` (trajectory_index 1 and 2; no
+    payload family: they add 2 + 3 s of samples), built once per run (~10 s with the shared cache)."""
+    return _once_per_run(tmp_path_factory, worker_id, "multi_trajectory",
+                         lambda directory: fmuhelp.build(directory, which=("controller",),
+                                                         more_paths=fmuhelp.MORE_PATHS, payloads=(0.0,)))
+
+
+@pytest.fixture(scope="session")
 def loop_fmu(built_fmus, tmp_path_factory):
     """FlexArmLoop.fmu of the session build (per worker: building it is a zip of the two, ~1 s)."""
     from harness.fmu_build import PLATFORMS, STEP_SIZE

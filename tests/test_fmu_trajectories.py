@@ -8,21 +8,14 @@ import numpy as np
 import pytest
 
 import fmuhelp
-from flexarm.paths import SegmentPath
 from harness.closed_loop import fmu_loop, loop_report
 
-MOVE = SegmentPath("move", (8.0, 2.0), (9.2, 3.0), 2.0)  # starts away from the circle: the plant's q0 differs
-# 3 s, not 2: in 2 s this line needs the exact-tip output on the constraint-mode model (docs/stage1.md), whose
-# mismatch with the nodal plant is 0.54 mm through the FMUs; in 3 s it is inverted on the nodal model
-LINE = SegmentPath("line", (9.0, 3.0), (8.0, 3.5), 3.0)
+MOVE, LINE = fmuhelp.MORE_PATHS
 
 
-@pytest.fixture(scope="module")
-def controller(built_fmus, tmp_path_factory):
-    """The paper's controller with two more paths (no payload family: the paths add 3 + 4 s of samples)."""
-    built = fmuhelp.build(tmp_path_factory.mktemp("trajectories"), which=("controller",), more_paths=[MOVE, LINE],
-                          payloads=(0.0,))
-    return built["controller"]["path"]
+@pytest.fixture
+def controller(multi_trajectory_controller):
+    return multi_trajectory_controller["controller"]["path"]
 
 
 def test_the_baked_trajectories_are_listed(controller):

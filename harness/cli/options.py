@@ -70,7 +70,6 @@ def writable_file(path, suffixes: tuple[str, ...]) -> Path:
 
 # --------------------------------------------------------------------------------------- arm and tip path
 CIRCLE_OPTIONS = {"centre": "--centre", "diameter": "--diameter", "revolutions": "--revolutions", "start": "--start"}
-PATH_FLAGS = ("--path", "--line", "--move")
 
 
 class _PathOption(argparse.Action):
@@ -186,8 +185,8 @@ def arm_and_paths(args, base=None):
                               revolutions=args.revolutions if args.revolutions is not None else 1.0,
                               duration=duration)
     paths = [circle]
-    for flag, values in getattr(args, "paths", []):
-        own = float(values[-1]) if len(values) in (2, 5) else None
+    for flag, values in args.paths:
+        own = float(values[-1]) if len(values) in (2, 5) else None  # the path's own T (_PathOption checked it)
         if flag == "--path":
             paths.append(read_path_file(values[0], own if own is not None else args.duration))
         else:

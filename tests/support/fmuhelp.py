@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from flexarm.params import PAPER_ARM
+from flexarm.paths import SegmentPath
 from flexarm.reference import CircleTrajectory
 from flexarm_fmu import interface
 from harness.fmu_build import build_fmus
@@ -127,6 +128,13 @@ def build(out_dir, payload: float = 0.0, duration: float | None = None, **kw):
     res = build_fmus(out_dir, NOMINAL, circle, plant_arm=NOMINAL.replace(payload_mass=payload), cache_dir=CACHE, **kw)
     res["wall"] = time.perf_counter() - t
     return res
+
+
+# The further tip paths of the multi-trajectory controller (conftest's multi_trajectory_controller). The move starts
+# away from the circle, so the plant's q0 differs; the line takes 3 s, not 2: in 2 s it needs the exact-tip output
+# on the constraint-mode model (docs/stage1.md), whose mismatch with the nodal plant is 0.54 mm through the FMUs,
+# in 3 s it is inverted on the nodal model.
+MORE_PATHS = (SegmentPath("move", (8.0, 2.0), (9.2, 3.0), 2.0), SegmentPath("line", (9.0, 3.0), (8.0, 3.5), 3.0))
 
 
 def paper_trajectory_file() -> Path:
