@@ -3,7 +3,9 @@
 Axes: tip payload 0-5 kg; Young's modulus and density
 0.9-1.1 x Table 1; each link length and area +-10 %; 2, 3 or 4 links of the Table 1 kind; mesh n_e = 1..8
 (16); the circle's centre moved by up to 1 m in x and y, diameter 1-3 m, either direction, 1 or 2
-revolutions; duration from just below the quasi-static estimate of the shortest valid one up to 60 s. Each
+revolutions; duration from just below the quasi-static estimate of the shortest valid one up to 60 s. With
+``paths``, the motion is instead a line, a move or a 4-waypoint path (``flexarm.paths``) between random points
+at 35-95 % of the arm's reach, the waypoints a random walk that turns by up to 90 deg at each. Each
 case is judged by the acceptance of the trajectory file (``check_trajectory``); a refusal counts as correct
 only when it names a physical limit and its numbers hold (``check_refusal``).
 """
@@ -22,6 +24,7 @@ from .inversion import (WINDOW_END_TOLERANCE, ImpasseError, InversionError, Inve
                         build_trajectory, open_loop_replay, quasi_static_deflection, stage1_figures)
 from .model import build_model
 from .params import PAPER_ARM, ArmParameters
+from .paths import SegmentPath, WaypointPath, summary
 from .reference import CircleTrajectory
 
 # Table 1 links and the paper motors, extended by one link of the same kind for the 4-link arm.
@@ -53,20 +56,21 @@ def table1_arm(n_links: int = 3) -> ArmParameters:
 class EnvelopeCase:
     index: int
     arm: ArmParameters
-    circle: CircleTrajectory
+    path: object  # the tip path: a CircleTrajectory or a path of flexarm.paths
 
     def describe(self) -> dict:
-        a, c = self.arm, self.circle
+        a, c = self.arm, self.path
+        motion = ({"centre_m": list(c.centre), "diameter_m": c.diameter, "direction": c.direction,
+                   "revolutions": c.revolutions} if isinstance(c, CircleTrajectory) else {"path": summary(c)})
         return {"index": self.index, "n_links": a.n_links, "n_elements": a.n_elements,
                 "payload_kg": a.payload_mass, "E_factor": a.youngs_modulus[0] / 206.0e9,
                 "rho_factor": a.density[0] / 8253.0, "lengths_m": list(a.lengths), "areas_m2": list(a.areas),
-                "centre_m": list(c.centre), "diameter_m": c.diameter, "direction": c.direction,
-                "revolutions": c.revolutions, "duration_s": c.duration}
+                **motion, "duration_s": c.duration}
 
 
-def _quasi_static_shortest(arm: ArmParameters, circle: CircleTrajectory, reference_duration: float = 20.0):
+def _quasi_static_shortest(arm: ArmParameters, path, reference_duration: float = 20.0):
     """Quasi-static estimate of the shortest valid duration (deflection ~ 1/T^2), for sampling T."""
-    trial = replace(circle, duration=reference_duration)
+    trial = replace(path, duration=reference_duration)
     times = np.linspace(0.0, reference_duration, 401)
     ik = inverse_kinematics(arm.lengths, trial, times, damping=DEFAULT_DAMPING)
     model = build_model(arm.replace(n_elements=1))
@@ -75,8 +79,29 @@ def _quasi_static_shortest(arm: ArmParameters, circle: CircleTrajectory, referen
     return reference_duration * math.sqrt(ratio.max() / 0.05)
 
 
-def random_cases(count: int, seed: int) -> list[EnvelopeCase]:
-    """``count`` random cases across all axes (reproducible from ``seed``)."""
+def _random_path(rng, arm: ArmParameters):
+    """A line, a move or a 4-waypoint path between random points at 35-95 % of the arm's reach (module
+    docstring), of duration ``LONGEST_DURATION``."""
+    reach = float(sum(arm.lengths))
+
+    def point():
+        radius, angle = rng.uniform(0.35, 0.95) * reach, rng.uniform(-0.3, 1.2)
+        return radius * math.cos(angle), radius * math.sin(angle)
+
+    kind = str(rng.choice(["line", "move", "waypoints"]))
+    if kind != "waypoints":
+        return SegmentPath(kind, point(), point(), LONGEST_DURATION)
+    points, heading = [point()], rng.uniform(0.0, 2.0 * math.pi)
+    for _ in range(3):  # turns of at most 90 deg: within what the waypoint spline rounds
+        heading += rng.uniform(-0.5 * math.pi, 0.5 * math.pi)
+        step = rng.uniform(0.1, 0.25) * reach
+        points.append((points[-1][0] + step * math.cos(heading), points[-1][1] + step * math.sin(heading)))
+    return WaypointPath(tuple(points), LONGEST_DURATION)
+
+
+def random_cases(count: int, seed: int, paths: bool = False) -> list[EnvelopeCase]:
+    """``count`` random cases across all axes (reproducible from ``seed``); ``paths``: lines, moves and waypoint
+    paths instead of circles."""
     rng = np.random.default_rng(seed)
     cases = []
     while len(cases) < count:
@@ -86,18 +111,21 @@ def random_cases(count: int, seed: int) -> list[EnvelopeCase]:
                            areas=tuple(np.array(base.areas) * rng.uniform(0.9, 1.1, n)),
                            youngs_modulus=206.0e9 * rng.uniform(0.9, 1.1), density=8253.0 * rng.uniform(0.9, 1.1),
                            payload_mass=rng.uniform(0.0, 5.0), n_elements=int(rng.choice(MESHES)))
-        centre = np.array(CIRCLE_CENTRES[n]) + rng.uniform(-1.0, 1.0, 2)
-        diameter = rng.uniform(1.0, 3.0)
-        circle = CircleTrajectory(centre=tuple(centre), diameter=diameter, start=(centre[0] + diameter / 2, centre[1]),
-                                  direction=int(rng.choice([1, -1])), revolutions=float(rng.choice([1, 2])),
-                                  duration=LONGEST_DURATION)
+        if paths:
+            motion = _random_path(rng, arm)
+        else:
+            centre = np.array(CIRCLE_CENTRES[n]) + rng.uniform(-1.0, 1.0, 2)
+            diameter = rng.uniform(1.0, 3.0)
+            motion = CircleTrajectory(centre=tuple(centre), diameter=diameter,
+                                      start=(centre[0] + diameter / 2, centre[1]), direction=int(rng.choice([1, -1])),
+                                      revolutions=float(rng.choice([1, 2])), duration=LONGEST_DURATION)
         try:
-            shortest = _quasi_static_shortest(arm, circle)
+            shortest = _quasi_static_shortest(arm, motion)
         except WorkspaceError:
             shortest = 5.0  # out of reach: any duration, the refusal is what is checked
         low = min(0.9 * shortest, LONGEST_DURATION)
         duration = float(np.exp(rng.uniform(math.log(low), math.log(LONGEST_DURATION))))
-        cases.append(EnvelopeCase(len(cases), arm, replace(circle, duration=duration)))
+        cases.append(EnvelopeCase(len(cases), arm, replace(motion, duration=duration)))
     return cases
 
 
@@ -125,8 +153,8 @@ def check_refusal(case: EnvelopeCase, error: Exception) -> str | None:
     if isinstance(error, MotionTooFastError):
         if error.ratio <= 0.05:
             return f"refused as too fast at a deflection of {error.ratio:.3g} <= 5 %"
-        if error.shortest is None or error.shortest <= case.circle.duration:
-            return f"refused as too fast with no shorter valid duration than T = {case.circle.duration:.4g} s"
+        if error.shortest is None or error.shortest <= case.path.duration:
+            return f"refused as too fast with no shorter valid duration than T = {case.path.duration:.4g} s"
         return None
     if isinstance(error, WorkspaceError):
         return None
@@ -140,14 +168,14 @@ def run_case(case: EnvelopeCase, settings: InversionSettings = InversionSettings
     row = case.describe()
     start, wall = time.process_time(), time.perf_counter()
     try:
-        trajectory = build_trajectory(case.arm, case.circle, settings=settings)
+        trajectory = build_trajectory(case.arm, case.path, settings=settings)
     except (InversionError, WorkspaceError, ValueError, RuntimeError) as exc:
         row.update(cpu_s=time.process_time() - start, wall_s=time.perf_counter() - wall, status="refused",
                    error=f"{type(exc).__name__}: {exc}", refusal_problem=check_refusal(case, exc),
                    impasse=isinstance(exc, ImpasseError))
         return row
     row.update(cpu_s=time.process_time() - start, wall_s=time.perf_counter() - wall)
-    checks = check_trajectory(case.arm, case.circle, trajectory)
+    checks = check_trajectory(case.arm, case.path, trajectory)
     row.update(checks, status="converged" if not checks["failed"] else "failed acceptance")
     return row
 
@@ -173,16 +201,17 @@ def reduction_cost(meshes=(2, 4, 8, 16), modes=(None, 0)) -> list[dict]:
 
 
 def _run_indexed(args):
-    count, seed, index = args
-    return run_case(random_cases(count, seed)[index])
+    count, seed, index, paths = args
+    return run_case(random_cases(count, seed, paths)[index])
 
 
-def envelope_benchmark(count: int = 100, seed: int = 0, workers: int = 1, progress=None) -> dict:
-    """Run ``count`` random cases (one core each, ``workers`` in parallel) and summarise."""
+def envelope_benchmark(count: int = 100, seed: int = 0, workers: int = 1, progress=None, paths: bool = False) -> dict:
+    """Run ``count`` random cases (one core each, ``workers`` in parallel; ``paths``: lines, moves and waypoint
+    paths instead of circles) and summarise."""
     from concurrent.futures import ProcessPoolExecutor
 
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core per case, as measured
-    jobs = [(count, seed, i) for i in range(count)]
+    jobs = [(count, seed, i, paths) for i in range(count)]
     rows = []
     with ProcessPoolExecutor(max_workers=workers) as pool:
         for row in pool.map(_run_indexed, jobs):

@@ -87,6 +87,7 @@ RUN_BY = {
     "flexarm bench envelope --cases 100 --seed 3 --workers 2":
         "tests/test_stage1_envelope.py::test_stage1_converges_off_the_defaults",
     "flexarm bench reduction": "tests/test_stage1_envelope.py::test_fine_mesh_inverse_matches_the_paper_mesh",
+    "flexarm bench envelope --paths --cases 40 --seed 3": "tests/test_paths.py::test_stage1_converges_along_paths",
     # docs/stage2.md
     "flexarm simulate --engine inprocess --variant robust --payload 5 --plot dist/plots":
         "tests/test_cli.py::test_trajectory_and_simulate_json_keys",

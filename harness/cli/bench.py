@@ -36,6 +36,8 @@ def register(commands) -> None:
     envelope.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     envelope.add_argument("--workers", type=options.positive_int, default=1,
                           help="cases run in parallel, one process each (default 1)")
+    envelope.add_argument("--paths", action="store_true",
+                          help="lines, point-to-point moves and waypoint paths instead of circles")
     mode("reduction", bench_reduction, "what the reduced inversion model costs and misses against the nodal one")
     fmu = mode("fmu", bench_fmu, "the closed loop through the FMUs against the in-process loop: the FMI 2.0 pair "
                "(built mesh and n_e = 8), the FMI 3.0 pair and FlexArmLoop.fmu, and where the time goes", repeats=5,
@@ -97,15 +99,16 @@ def bench_envelope(args) -> int:
     from flexarm.envelope import envelope_benchmark
 
     result = envelope_benchmark(args.cases, args.seed, workers=args.workers,
-                                progress=None if args.json else _envelope_progress)
+                                progress=None if args.json else _envelope_progress, paths=args.paths)
     print(json.dumps(result, default=str) if args.json else _format_envelope(result))
     return 0 if not result["failed"] else 1
 
 
 def _envelope_progress(row) -> None:
     outcome = row["status"] if row["status"] != "refused" else f"refused: {row['error'][:110]}"
+    motion = row["path"] if "path" in row else f"{row['revolutions']:g} rev"
     print(f"  case {row['index']:3d}: {row['n_links']} links, n_e = {row['n_elements']}, {row['payload_kg']:.2f} kg, "
-          f"T = {row['duration_s']:.1f} s, {row['revolutions']:g} rev, {row['cpu_s']:.1f} s: {outcome}", flush=True)
+          f"T = {row['duration_s']:.1f} s, {motion}, {row['cpu_s']:.1f} s: {outcome}", flush=True)
 
 
 def _format_envelope(result) -> str:
