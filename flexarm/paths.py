@@ -48,7 +48,8 @@ MAX_WAYPOINT_TURN_DEG = 120.0
 tight loop whose curvature grows without bound as the turn approaches 180 deg."""
 MAX_SAMPLE_TURN_DEG = 20.0
 """Largest turn (deg) from one sample segment to the next: a larger one is a corner, or samples too sparse for the
-curvature there (a 1 m circle sampled at 18 samples per turn still passes)."""
+curvature there (a circle sampled at equal times along the 9th-order law passes from 45 samples per revolution:
+its fastest step, mid-way, turns by 2.46 x 360 deg / 45)."""
 MAX_CURVATURE_STEP = 0.25
 """Largest change of the samples' curvature from one sample to the next, relative to their largest curvature: a
 jump in curvature (a line running into an arc) is a jump in the centripetal acceleration, i.e. unbounded jerk."""

@@ -200,3 +200,17 @@ def test_build_bakes_the_circle_then_the_paths_in_the_order_given(tmp_path, caps
     err = capsys.readouterr().err
     assert "a waypoint path needs at least 2 waypoints, got 1" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "out" / "RobustController.fmu").exists()
+
+
+def test_a_circle_sampled_at_45_steps_per_revolution_passes_and_at_44_is_too_sparse():
+    """The sample turn limit (20 deg per step) against its documented threshold: the 9th-order law's fastest
+    step turns by 2.46 x 360 / N deg, 19.7 deg at N = 45 and 20.1 deg at N = 44."""
+    for steps, passes in ((45, True), (44, False)):
+        t = np.linspace(0.0, 6.0, steps + 1)
+        angle = 2.0 * math.pi * timing_law(t, 6.0)[0]
+        samples = tuple(zip(t, 8.0 + np.cos(angle), 3.0 + np.sin(angle)))
+        if passes:
+            SampledPath(samples)
+        else:
+            with pytest.raises(PathError, match=r"turns by 20\.1 deg at sample 22 \(t = 3 s, \(7, 3\) m\)"):
+                SampledPath(samples)
