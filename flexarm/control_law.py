@@ -43,9 +43,9 @@ import numbers
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import numba
 import numpy as np
 
+from .compiled import compiled_kernel
 from .interpolation import grid_row, interpolator
 from .model import Model, all_terms
 from .robust import UncertaintyBounds, robust_gains
@@ -150,7 +150,7 @@ class ControllerSettings:
 
 # ------------------------------------------------------------------------------------------ control law
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _eq8(q, qd, q_rd_ddot, q_f_ddot, pd, feedforward, feedback, *kernel):
     """Feedforward M_rr q_rd'' + M_rf q_f'' + V_r + g_r and feedback M_rr (Kp e + Kv e') in one compiled pass."""
     ndof = q.shape[0]
@@ -182,7 +182,7 @@ class ControlTerms(NamedTuple):
     reference: np.ndarray  # the trajectory at t, packed in TrajectorySample order (q_rd first, tip last)
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _eq8_sampled(packed, t_start, step, t, lead, q_r, qd_r, kp, kv, feedforward, feedback, predict_state,
                  reference_state, *kernel):
     """Eq. 8 at time t from the packed trajectory (TrajectorySample order): the error at t, the file's terms
@@ -197,7 +197,7 @@ def _eq8_sampled(packed, t_start, step, t, lead, q_r, qd_r, kp, kv, feedforward,
                     *kernel)
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def eq8_rows(now, ahead, lead, q_r, qd_r, kp, kv, feedforward, feedback, predict_state, reference_state, *kernel):
     """Eq. 8 from the trajectory rows at t (``now``) and t + lead (``ahead``, packed in TrajectorySample order):
     what ``_eq8_sampled`` does once it has read them; ``flexarm.payload`` gives it rows of a payload family."""

@@ -16,9 +16,10 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from scipy.optimize import brentq, minimize
+
+from .compiled import compiled_kernel
 
 class WorkspaceError(ValueError):
     """The requested tip path is not one the arm can follow: it leaves the reachable annulus or passes through
@@ -221,7 +222,7 @@ class IKSolution(NamedTuple):
     residual: np.ndarray
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _tip_and_jacobian(lengths, y, jac):
     """Tip r(y) of Eq. 2 for one posture; fills jac (2, n) with J = dr/dy."""
     n = y.shape[0]
@@ -242,7 +243,7 @@ def _tip_and_jacobian(lengths, y, jac):
     return sx, sy
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _pseudo_solve(jac, ex, ey, damping_sq, out):
     """out = J^T (J J^T + damping_sq I)^-1 e for one posture, the 2x2 system solved in closed form."""
     n = jac.shape[1]
@@ -260,7 +261,7 @@ def _pseudo_solve(jac, ex, ey, damping_sq, out):
         out[i] = jac[0, i] * wx + jac[1, i] * wy
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _path(lengths, y0, steps, targets, rates, mid_rates, damping_sq, tol, max_iterations, path):
     """Predictor-corrector along the samples (see inverse_kinematics); returns -1 on success, else the index
     of the sample whose DLS corrector did not reach tol (path[k] then holds the last iterate)."""

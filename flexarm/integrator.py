@@ -49,9 +49,9 @@ import math
 import numbers
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 
+from .compiled import compiled_kernel
 from .model import Model, compute_all_terms, input_matrix, mass_matrix, new_workspace
 
 MAX_HALVINGS = 20  # the error control's smallest step: max_step / 2^20
@@ -129,7 +129,7 @@ class PlantState:
         return cls(float(vector[0]), *(p.copy() for p in parts[:6]), parts[6].reshape(n_dof, n_links).copy())
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def new_step_workspace(n_dof, n_links):
     """The model workspace (``flexarm.model.new_workspace``) plus the integrator's own arrays: iteration
     matrix and its Cholesky factor, Jacobian, residual and the configuration and rate it was evaluated at,
@@ -140,7 +140,7 @@ def new_step_workspace(n_dof, n_links):
             vectors[6], vectors[7])
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _acceleration(q, qd, f, damping, stiffness, kernel, work):
     """q'' of Eq. 4 for the generalized force f (``kernel``: the tuple ``model.kernel``, ``work`` from
     ``flexarm.model.new_workspace``)."""
@@ -149,13 +149,13 @@ def _acceleration(q, qd, f, damping, stiffness, kernel, work):
     return np.linalg.solve(M, f - V - G - damping @ qd - stiffness @ q)
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def acceleration(q, qd, f, damping, stiffness, *kernel):
     """q'' of Eq. 4 for the generalized force f; arguments after stiffness: ``*model.kernel``."""
     return _acceleration(q, qd, f, damping, stiffness, kernel, new_workspace(q.shape[0], kernel[0].shape[0]))
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _cholesky(a, low):
     """Lower Cholesky factor of a small SPD matrix into low (faster than a LAPACK call at these sizes);
     False if a is not positive definite."""
@@ -177,7 +177,7 @@ def _cholesky(a, low):
     return True
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _cholesky_solve(low, b, x):
     """x = (low low^T)^-1 b."""
     n = b.shape[0]
@@ -194,7 +194,7 @@ def _cholesky_solve(low, b, x):
         x[i] = acc / low[i, i]
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _step_residual(a_new, q, v, acc, acc_alpha, f, h, coef, damping, stiffness, kernel, work, residual, q_new, v_new):
     """Equations of motion at t_{n+1} as a function of the unknown acceleration a_{n+1}, into residual
     (q_new, v_new: the configuration and rate they were evaluated at). damping and stiffness are the model's:
@@ -220,7 +220,7 @@ def _step_residual(a_new, q, v, acc, acc_alpha, f, h, coef, damping, stiffness, 
         residual[k] = r
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _newton_step(q, v, acc, acc_alpha, f, h, coef, tol, max_iter, damping, stiffness, kernel, ws, a_new):
     """Solve one step for a_{n+1} into a_new. Returns the status: 0 ok, 1 Newton stalled, 2 non-finite.
 
@@ -274,7 +274,7 @@ def _newton_step(q, v, acc, acc_alpha, f, h, coef, tol, max_iter, damping, stiff
     return 1
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _inertia_input(M, low, unit, column, out):
     """out = M^-1 B (B = [I; 0], the motors act on the relative joint angles); False if M is not positive
     definite."""
@@ -288,7 +288,7 @@ def _inertia_input(M, low, unit, column, out):
     return True
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _generalized_alpha(q, v, acc, acc_alpha, torque_jump, refinement, inertia_input, f, span, max_step, error_tol, coef,
                        tol, max_iter, damping, stiffness, *kernel):
     """Integrate over span in place with steps <= max_step, halving a step whose local error estimate
@@ -343,7 +343,7 @@ def _generalized_alpha(q, v, acc, acc_alpha, torque_jump, refinement, inertia_in
     return 0
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _advance(q, v, acc, acc_alpha, held_tau, refinement, inertia_input, tau, span, max_step, error_tol, coef, tol,
              max_iter, damping, stiffness, *kernel):
     """advance's compiled part: refuse a non-finite tau (status -1), restart on a torque jump (held_tau is the

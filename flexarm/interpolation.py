@@ -12,9 +12,9 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numba
 import numpy as np
 
+from .compiled import compiled_kernel
 from .trajectory import Trajectory, grid_index
 
 __all__ = ["TrajectorySample", "TrajectoryInterpolator", "interpolator", "grid_row"]
@@ -77,7 +77,7 @@ def interpolator(trajectory) -> TrajectoryInterpolator:
     return trajectory if isinstance(trajectory, TrajectoryInterpolator) else TrajectoryInterpolator(trajectory)
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def grid_row(packed, t_start, step, t, out):
     """out = the packed samples at t: ``grid_index`` (snap within GRID_TOLERANCE of a sample, held outside
     the grid) and the same (1 - w) a + w b blend as ``Trajectory.interpolate``."""

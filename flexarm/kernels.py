@@ -16,8 +16,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import numba
 import numpy as np
+
+from .compiled import compiled_kernel
 
 
 class KernelData(NamedTuple):
@@ -53,7 +54,7 @@ class KernelData(NamedTuple):
 
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def new_workspace(n_dof, n_links):
     """(M, V, G, origin Jacobian (2, n_dof), angle Jacobian (n_dof,), link scratch (7, n_link_dof), active
     columns (n_dof,)): the arrays ``compute_all_terms`` writes."""
@@ -62,7 +63,7 @@ def new_workspace(n_dof, n_links):
             np.empty((7, n_link_dof)), np.empty(n_dof, np.int64))
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _forms(h, q, qd, f0, hq, hqd):
     """hq = H q_f, hqd = H q_f' for the link whose coordinates start at f0, and the quadratic forms
     (q_f^T H q_f, q_f'^T H q_f, q_f'^T H q_f')."""
@@ -83,7 +84,7 @@ def _forms(h, q, qd, f0, hq, hqd):
     return qhq, qdhq, qdhqd
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _foreshortening_terms(i, f0, q, qd, thetad, h_mass, h_moment, virtual_shape, virtual_h, M, hq, row, hf, bq, bqd):
     """What the quadratic geometry adds to link i's body terms (module docstring): returns (sum m u, sum m u',
     velocity part of sum m u'', sum m (2 x u + u^2), addition to h_theta); fills hq = sum m H q, row (angle-
@@ -144,7 +145,7 @@ def _foreshortening_terms(i, f0, q, qd, thetad, h_mass, h_moment, virtual_shape,
     return -0.5 * qhq, sxd, sxdd, -qgq + uu, hth
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def compute_all_terms(q, qd, lengths, mass, first_moment, j0, sbar, sxb, mff, tip_w, tip_s, h_tip, h_mass,
                       h_moment, virtual_shape, virtual_h, quadratic, bending_weight, bending_slope, bending_curvature,
                       gravity, motor, M, V, G, jo, jt, scratch, active):
@@ -325,7 +326,7 @@ def compute_all_terms(q, qd, lengths, mass, first_moment, j0, sbar, sxb, mff, ti
         M[i, i] += motor[i]
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def all_terms(q, qd, *kernel):
     """(M, V, G) of ``compute_all_terms`` in a fresh workspace; arguments after qd: ``*model.kernel``."""
     M, V, G, jo, jt, scratch, active = new_workspace(q.shape[0], kernel[0].shape[0])  # kernel[0]: lengths
@@ -333,14 +334,14 @@ def all_terms(q, qd, *kernel):
     return M, V, G
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _terms_batch(q, qd, M, V, G, *kernel):
     work = new_workspace(q.shape[1], kernel[0].shape[0])  # kernel[0]: lengths
     for k in range(q.shape[0]):
         compute_all_terms(q[k], qd[k], *kernel, M[k], V[k], G[k], work[3], work[4], work[5], work[6])
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _frames(q, lengths, tip_w, tip_s, h_tip, quadratic, origins, angles):
     """Joint positions o_1..o_n, the exact tip o_{n+1}, and frame angles theta_1..theta_n for a batch of q."""
     n = lengths.shape[0]
@@ -375,7 +376,7 @@ def _frames(q, lengths, tip_w, tip_s, h_tip, quadratic, origins, angles):
         origins[k, n, 1] = oy
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _plant_outputs(q, qd, gamma, tip_w_map, out):
     """What the plant reports at (q, qd) but the tip, in one pass, into ``out`` (4 n + 2): the joint angles and
     rates, the modified joint angles y = q_r + Gamma q_f (Eq. 1) and the tip deflections; the tip's two slots

@@ -56,9 +56,9 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
-import numba
 import numpy as np
 
+from .compiled import compiled_kernel
 from .control_law import ControllerSettings, _gain_vectors, eq8_rows
 from .controller import ArmController
 from .interpolation import TrajectoryInterpolator, grid_row
@@ -123,7 +123,7 @@ def payload_bracket(payloads, m):
     return j, float((m - payloads[j]) / (payloads[j + 1] - payloads[j]))
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def family_row(packed, j, u, t_start, step, t, out):
     """out = the family's packed row at time t and payload (1 - u) m_j + u m_{j+1} (``grid_row`` of the two
     members, blended)."""

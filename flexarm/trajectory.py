@@ -62,9 +62,9 @@ import zlib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
-import numba
 import numpy as np
 
+from .compiled import compiled_kernel
 from .params import ArmParameters
 
 FORMAT_VERSION = 1
@@ -293,7 +293,7 @@ class Trajectory:
         return references
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def grid_index(t_start, step, last, t):
     """(k, w) of time t on the uniform grid t_start + i step, i = 0 .. last: the arithmetic of
     ``Trajectory.sample_index``, compiled so the control loop's row blend uses the very same code."""

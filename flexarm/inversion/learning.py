@@ -18,10 +18,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numba
 import numpy as np
 from scipy.linalg import lapack
 
+from ..compiled import compiled_kernel
 from ..model import Model, dynamics_terms, elastic_forces, partition
 from .settings import (MAX_DEFLECTION_RATIO, MAX_POLE_STEP, REFACTOR_RATIO, ROUND_OFF_FACTOR, STALL_RATIO,
                        ILCSettings, ImpasseError, InversionError, MotionTooFastError)
@@ -99,7 +99,7 @@ def _derivatives(x, h, left, right):
     return d1, d2
 
 
-@numba.njit(cache=True)
+@compiled_kernel
 def _fill_band(ab, kl, ku, a_of_t, d_ff, k_ff, h, left, right):
     """Band storage (LAPACK gb layout) of the learning operator; see ``_LearningOperator``."""
     samples, m, _ = a_of_t.shape

@@ -1,0 +1,84 @@
+"""The decorator of the compiled kernels, ``compiled_kernel``, and what an ahead-of-time build of them needs.
+
+Where the package has no ahead-of-time module (``AOT_MODULE`` beside this file), ``compiled_kernel`` is
+``numba.njit(cache=True)``. A portable FMU (``harness.fmu_build.portable``) carries neither numba nor llvmlite:
+its copy of the package holds the extension module the build compiled from the kernels with ``numba.pycc``
+(``harness.fmu_build.aot``), and ``compiled_kernel`` returns the module's function of the kernel's name
+(``export_name``) instead, numba never imported. A kernel the module lacks (no code the build's warm-up ran
+called it from Python) raises an ImportError naming it when called. The module's functions take the argument
+types the warm-up passed, one signature per kernel, and check little of them (the dtype's size of an array, not
+its layout): the FMU's slave passes the same types whatever its inputs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import inspect
+import sys
+
+AOT_MODULE = "aot_kernels"
+
+# find_spec, not a try of the import: a module that is there but fails to load must say why, not fall back on a
+# numba that a portable FMU does not have
+_aot = (importlib.import_module(f"{__package__}.{AOT_MODULE}")
+        if importlib.util.find_spec(f"{__package__}.{AOT_MODULE}") else None)
+
+
+def export_name(function) -> str:
+    """The name of ``function``'s compiled version in the ahead-of-time module: its module (relative to the
+    package, which is renamed when vendored) and qualified name."""
+    module = function.__module__.split(".", 1)[1]
+    return f"{module.replace('.', '__')}__{function.__qualname__}"
+
+
+def _not_compiled(function):
+    name = f"{function.__module__}.{function.__qualname__}"
+
+    def missing(*args, **kwargs):
+        raise ImportError(f"the kernel {name} is not in {__package__}.{AOT_MODULE}: this FMU's build compiled "
+                          "only the kernels its warm-up called, and without numba none can be compiled now")
+
+    missing.__name__, missing.__qualname__ = function.__name__, function.__qualname__
+    return missing
+
+
+if _aot is None:
+    import numba
+
+    def compiled_kernel(function):
+        """``function`` compiled by numba on first call, cached on disk."""
+        return numba.njit(cache=True)(function)
+else:
+    def compiled_kernel(function):
+        """``function``'s ahead-of-time compiled version."""
+        compiled = getattr(_aot, export_name(function), None)
+        if compiled is None:
+            return _not_compiled(function)
+        if not function.__code__.co_flags & inspect.CO_VARARGS:
+            return compiled
+        # numba compiles ``*args`` as one tuple argument, and so the module exports it: pack them
+        fixed = function.__code__.co_argcount
+
+        def packed(*args):
+            return compiled(*args[:fixed], args[fixed:])
+
+        packed.__name__, packed.__qualname__ = function.__name__, function.__qualname__
+        packed.__doc__ = function.__doc__
+        return packed
+
+
+def signatures(package: str) -> dict:
+    """{export name: (module relative to ``package``, qualified name, [numba signature, ...])} of every kernel of
+    the loaded modules of ``package`` that has been compiled (just in time) in this process, sorted by name:
+    what an ahead-of-time module must export for the calls made."""
+    found = {}
+    for name, module in list(sys.modules.items()):
+        if module is None or not name.startswith(package + "."):
+            continue
+        for value in list(vars(module).values()):
+            function = getattr(value, "py_func", None)
+            if function is not None and function.__module__ == name and value.nopython_signatures:
+                found[export_name(function)] = (name.split(".", 1)[1], function.__qualname__,
+                                                list(value.nopython_signatures))
+    return dict(sorted(found.items()))
