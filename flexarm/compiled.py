@@ -15,7 +15,6 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import inspect
-import sys
 
 AOT_MODULE = "aot_kernels"
 
@@ -68,17 +67,30 @@ else:
         return packed
 
 
-def signatures(package: str) -> dict:
-    """{export name: (module relative to ``package``, qualified name, [numba signature, ...])} of every kernel of
-    the loaded modules of ``package`` that has been compiled (just in time) in this process, sorted by name:
-    what an ahead-of-time module must export for the calls made."""
+def record_python_calls() -> set:
+    """From now on in this process, every kernel called from Python is added to the set returned (a call from
+    another kernel is compiled into the caller and needs no export): what an ahead-of-time module must
+    export. For the build's warm-up only: every such call then goes through a Python function."""
+    from numba.core.dispatcher import Dispatcher
+
+    called = set()
+    call = Dispatcher.__call__
+
+    def recording(self, *args, **kwargs):
+        called.add(self)
+        return call(self, *args, **kwargs)
+
+    Dispatcher.__call__ = recording
+    return called
+
+
+def signatures(kernels, package: str) -> dict:
+    """{export name: (module relative to ``package``, qualified name, [numba signature, ...])} of the compiled
+    kernels among ``kernels`` (numba dispatchers) that belong to ``package``, sorted by name."""
     found = {}
-    for name, module in list(sys.modules.items()):
-        if module is None or not name.startswith(package + "."):
-            continue
-        for value in list(vars(module).values()):
-            function = getattr(value, "py_func", None)
-            if function is not None and function.__module__ == name and value.nopython_signatures:
-                found[export_name(function)] = (name.split(".", 1)[1], function.__qualname__,
-                                                list(value.nopython_signatures))
+    for kernel in kernels:
+        function = kernel.py_func
+        if function.__module__.startswith(package + ".") and kernel.nopython_signatures:
+            found[export_name(function)] = (function.__module__.split(".", 1)[1], function.__qualname__,
+                                            list(kernel.nopython_signatures))
     return dict(sorted(found.items()))
