@@ -19,7 +19,8 @@ PACKAGES = {name: Path(module.__file__).parent for name, module in
 ALLOWED = {
     "flexarm": {"numpy", "scipy", "numba", "matplotlib"},
     "flexarm_fmu": {"numpy", "pythonfmu", "pythonfmu3", "flexarm"},
-    "harness": {"numpy", "fmpy", "pythonfmu", "dask", "distributed", "tqdm", "matplotlib", "pyarrow",
+    # numba: the build compiles the portable FMUs' kernels ahead of time with numba.pycc
+    "harness": {"numpy", "numba", "fmpy", "pythonfmu", "dask", "distributed", "tqdm", "matplotlib", "pyarrow",
                 "libcosimpy", "ecospy", "exudyn", "fmu_manipulation_toolbox", "pythonfmu3", "flexarm", "flexarm_fmu"},
 }
 # calls that run a file's code without naming a module

@@ -32,6 +32,7 @@ from pythonfmu3.builder import FmuBuilder
 from flexarm_fmu import interface
 from flexarm_fmu.runtime import BUILD_CONFIG, FIXED_MTIME
 
+from .aot import compiled_kernels
 from .archive import content_guid, read_zip, write_zip
 from .documentation import documentation
 from .model_description import declare_units, in_schema_order
@@ -91,10 +92,11 @@ def package(role: str, staging: Path, staged: dict, files: list, tmp: Path, out_
     if portable is not None:
         make_portable(entries, identifier, portable, cache_dir, tmp, fmi=3)
     entries["documentation/index.html"] = documentation(md, role, n_links, built_from, shimmed, portable is not None)
-    for f in sorted((staging / staged["library"] / "__pycache__").glob("*.nb[ic]")):
+    # portable: no numba to read them
+    for f in [] if portable is not None else sorted((staging / staged["library"] / "__pycache__").glob("*.nb[ic]")):
         entries[f"resources/{staged['library']}/__pycache__/{f.name}"] = f.read_bytes()
     entries["modelDescription.xml"] = md
-    token = content_guid(entries, ignore=lambda name: "/__pycache__/" in name)
+    token = content_guid(entries, ignore=compiled_kernels)
     entries["modelDescription.xml"] = md.replace(PLACEHOLDER_TOKEN.encode(), token.encode())
     out_dir.mkdir(parents=True, exist_ok=True)
     target = out_dir / interface.COMPONENTS[role].fmu_name

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import shutil
 import site
@@ -22,7 +21,7 @@ from flexarm.reference import CircleTrajectory
 from flexarm.trajectory import load_trajectory
 from flexarm_fmu.interface import COMPONENTS, ROLES
 
-from . import fmi3_fmus, numba_cache
+from . import aot, fmi3_fmus, numba_cache
 from .archive import content_guid, read_zip, write_zip
 from .documentation import documentation
 from .model_description import PLACEHOLDER_GUID, complete
@@ -144,15 +143,16 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
                       f"trajectory window [{config['start_time']}, {config['stop_time']}] s, "
                       f"{n_links} links, n_elements = {config['arm']['n_elements']}.")
         if fmi == 3:
-            imported = _imported_by(staged, cache_dir) if portable else None
             files += fmi3_fmus.prepare(staging, staged, dirs, cache_dir)
+            imported = aot.install(staging, staged, cache_dir, warm=False) if portable else None
             files = [f for f in files if f.exists()]  # prepare moved the FMU package to its FMI 3.0 name
             with _importing_from(staging, staged):
                 built = fmi3_fmus.package(role, staging, staged, files, Path(tmp), out_dir, n_links, built_from, shim,
                                      imported, cache_dir)
             return {**built, "seconds": time.perf_counter() - start, "warm_seconds": 0.0}
-        modules_file = _imported_file(staged, cache_dir)
-        warm_seconds = numba_cache.warm(staging, staged, cache_dir, modules_file)
+        signatures = aot.signatures_file(staged, cache_dir) if portable else None
+        warm_seconds = numba_cache.warm(staging, staged, cache_dir, signatures_file=signatures)
+        imported = aot.install(staging, staged, cache_dir) if portable else None
         with _importing_from(staging, staged):
             fmu = FmuBuilder.build_FMU(staged["script"], dest=Path(tmp) / "out", project_files=files,
                                        canGetAndSetFMUstate=True, canSerializeFMUstate=True)
@@ -161,15 +161,15 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
         md = complete(entries["modelDescription.xml"], role, n_links)
         shimmed = (shim or portable) and install_shim(entries, identifier, "linux64", 2, Path(tmp), portable)
         if portable:
-            make_portable(entries, identifier, json.loads(modules_file.read_text()), cache_dir, Path(tmp))
+            make_portable(entries, identifier, imported, cache_dir, Path(tmp))
         entries["documentation/index.html"] = documentation(md, role, n_links, built_from, shimmed, portable)
-        for f in numba_cache.compiled(staging, staged):
+        for f in [] if portable else numba_cache.compiled(staging, staged):  # portable: no numba to read them
             entries[f"resources/{staged['library']}/__pycache__/{f.name}"] = f.read_bytes()
         for name in [n for n in entries if n.startswith("binaries/") and n.split("/")[1] not in PLATFORMS]:
             del entries[name]
-        # the numba caches are derived data (LLVM output is not byte-stable): left out of the GUID
+        # the compiled kernels are derived data (LLVM output is not byte-stable): left out of the GUID
         entries["modelDescription.xml"] = md
-        guid = content_guid(entries, ignore=lambda name: "/__pycache__/" in name)
+        guid = content_guid(entries, ignore=aot.compiled_kernels)
         entries["modelDescription.xml"] = md.replace(PLACEHOLDER_GUID.encode(), guid.encode())
         out_dir.mkdir(parents=True, exist_ok=True)
         target = out_dir / COMPONENTS[role].fmu_name
@@ -178,27 +178,15 @@ def _build_one(role: str, out_dir: Path, config: dict, dirs: dict, cache_dir: Pa
             "warm_seconds": warm_seconds}
 
 
-def _imported_file(staged: dict, cache_dir: Path) -> Path:
-    """Where the warm-up of an FMI 2.0 build records the files the slave imported (the FMI 3.0 build of the same
-    sources, which runs no warm-up, carries the same bundle)."""
-    return Path(cache_dir) / "numba" / f"{staged['library']}.imported.json"
-
-
-def _imported_by(staged: dict, cache_dir: Path) -> list[str]:
-    path = _imported_file(staged, cache_dir)
-    if not path.is_file():
-        raise ValueError(f"a portable FMI 3.0 build needs the FMI 2.0 build of the same sources first ({path} "
-                         "is missing)")
-    return json.loads(path.read_text())
-
-
 def _host_requirements(staging: Path, portable: bool = False) -> list[Path]:
     """What a host needs besides the FMU: the runtime packages and (lean FMUs) where the building interpreter had
     them."""
     requirements = staging / "requirements.txt"
+    # a portable FMU's kernels are compiled ahead of time (harness.fmu_build.aot): it needs no numba
     carried = "carried in resources/runtime/python" if portable else "pythonfmu is bundled in resources/"
+    packages = ("numpy", "scipy") if portable else ("numpy", "scipy", "numba")
     requirements.write_text(f"# runtime requirements of the vendored flexarm ({carried})\n"
-                            + "".join(f"{p}=={version(p)}\n" for p in ("numpy", "scipy", "numba")))
+                            + "".join(f"{p}=={version(p)}\n" for p in packages))
     if portable:
         return [requirements]
     site_dirs = staging / "site_dirs.txt"

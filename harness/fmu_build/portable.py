@@ -10,7 +10,9 @@ An FMU built so holds, besides what a lean FMU holds (FMI 2.0 names; FMI 3.0: ``
 * ``resources/runtime/fmu/<id>.so``, the lean FMU's binary (the libpython shim, built without any path of the
   building machine) beside pythonfmu's ``<id>.pythonfmu.so``, and through it
 * ``resources/runtime/python``: libpython, the standard library without its tests, GUI and build tooling, and
-  the packages the slave imported during the build's warm-up (``flexarm_fmu.warmup``), each without tests,
+  the packages the slave imported during the build's warm-up with its kernels compiled ahead of time
+  (``harness.fmu_build.aot``: the vendored library holds them as an extension module, and the slave imports
+  neither numba nor llvmlite), each without tests,
   headers, C sources and type stubs; of a package made of independent subpackages (``PRUNED_PACKAGES``:
   scipy) only the subpackages the slave imported. Shared libraries are stripped of their symbol tables;
   every module is precompiled to an unchecked-hash .pyc, so the first start after unzipping compiles
@@ -44,7 +46,7 @@ RUNTIME = "resources/runtime"
 PYTHON_HOME = f"{RUNTIME}/python"
 SERVER = f"{RUNTIME}/bin/fmu-server"
 INNER = f"{RUNTIME}/fmu"
-BUNDLE_FORMAT = 4  # bump when what goes into the bundle changes: the cached bundles are then made anew
+BUNDLE_FORMAT = 5  # bump when what goes into the bundle changes: the cached bundles are then made anew
 
 # the standard library's parts no slave imports
 STDLIB_EXCLUDED = {"test", "tests", "idle_test", "idlelib", "tkinter", "turtledemo", "ensurepip", "lib2to3", "pydoc_data", "venv",
