@@ -123,12 +123,13 @@ if __name__ == "__main__":
     args = parser.parse_args()
     if args.ahead_of_time:
         sys.meta_path.insert(0, _Unimportable(("numba", "llvmlite")))
-    if args.signatures:
-        from flexarm.compiled import record_python_calls, signatures
-        called = record_python_calls()
+    if args.signatures:  # through the staged library: this package imports flexarm only as its slaves do
+        library = read_build_config(args.resources)["packages"]["library"]
+        sys.path.insert(0, args.resources)
+        compiled = importlib.import_module(f"{library}.compiled")
+        called = compiled.record_python_calls()
     print(f"warm {args.entry}: {warm(args.resources, args.entry):.2f} s")
     if args.modules:
         _write_atomically(args.modules, json.dumps(imported_files()).encode())
     if args.signatures:
-        library = read_build_config(args.resources)["packages"]["library"]
-        _write_atomically(args.signatures, pickle.dumps(signatures(called, library)))
+        _write_atomically(args.signatures, pickle.dumps(compiled.signatures(called, library)))

@@ -68,9 +68,11 @@ def signatures_file(staged: dict, cache_dir: Path) -> Path:
 def kernels_module(staging: Path, staged: dict, signatures_file: Path, cache_dir: Path) -> Path:
     """The extension module of the staged library's kernels for the signatures pickled in ``signatures_file``
     (``python -m flexarm_fmu.warmup --signatures``), compiled once and kept in ``cache_dir/aot``."""
-    signatures = Path(signatures_file).read_bytes()
-    key = hashlib.sha256(pickle.dumps((AOT_FORMAT, sys.version, version("numba"), staged["library"]))
-                         + signatures).hexdigest()[:16]
+    # the key from the signatures' text: the pickle's bytes differ between runs for the same signatures
+    exports = [(name, module, qualname, [str(s) for s in signatures]) for name, (module, qualname, signatures)
+               in pickle.loads(Path(signatures_file).read_bytes()).items()]
+    key = hashlib.sha256(repr((AOT_FORMAT, sys.version, version("numba"), staged["library"], exports))
+                         .encode()).hexdigest()[:16]
     cached = Path(cache_dir) / "aot" / f"{staged['library']}-{key}{EXTENSION_SUFFIX}"
     if cached.is_file():
         return cached
