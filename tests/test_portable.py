@@ -1,7 +1,8 @@
 """Portable FMUs (``flexarm build --portable``) where they were not built: the building interpreter, its venv,
 the checkout and the system Python hidden (a mount namespace with tmpfs over those folders, /dev/null over the
 python executables), in a host with no Python (the C hosts), in a Python host of another version with a
-numpy of another major version, and in the building Python, bit-identical to the lean FMUs."""
+numpy of another major version, and in the building Python, bit-identical to the lean FMUs (whose kernels numba
+compiles for this machine's CPU; the portable FMUs' are compiled ahead of time for the x86-64 baseline)."""
 import json
 import os
 import re
@@ -18,6 +19,7 @@ import pytest
 from filelock import FileLock
 
 import fmuhelp as H
+from harness.fmu_build.aot import AOT_FILE
 from harness.fmu_build.portable import PRUNED_PACKAGES, PYTHON_HOME
 
 pytestmark = pytest.mark.fmu
@@ -54,10 +56,15 @@ def run_hidden(command: list[str], hide: list[Path], env: dict | None = None, ti
 
 
 @pytest.fixture(scope="module")
-def lean_final(built_fmus):
-    """Final q[1..3], tip of the fmpy Gauss-Seidel loop of the lean FMUs (the session build) after N_STEPS."""
-    r = H.closed_loop(built_fmus["plant"]["path"], built_fmus["controller"]["path"], N_STEPS)
-    return np.array(list(r["q"][-1, :3]) + list(r["tip"][-1]))
+def lean_loop(built_fmus):
+    """The fmpy Gauss-Seidel loop of the lean FMUs (the session build) over N_STEPS (``fmuhelp.closed_loop``)."""
+    return H.closed_loop(built_fmus["plant"]["path"], built_fmus["controller"]["path"], N_STEPS)
+
+
+@pytest.fixture(scope="module")
+def lean_final(lean_loop):
+    """Final q[1..3], tip of ``lean_loop``."""
+    return np.array(list(lean_loop["q"][-1, :3]) + list(lean_loop["tip"][-1]))
 
 
 def _final(stdout: str) -> np.ndarray:
@@ -65,7 +72,8 @@ def _final(stdout: str) -> np.ndarray:
 
 
 def test_portable_fmus_carry_what_they_run_and_nothing_of_the_build_machine(portable_fmus):
-    """The bundle: libpython, the standard library and the imported packages; no tests, headers, stubs or
+    """The bundle: libpython, the standard library and the imported packages; no numba or llvmlite (the kernels
+    are the vendored library's ahead-of-time module, numba's caches are left out), no tests, headers, stubs or
     unused scipy subpackages; no path of the building machine (the lean FMU's site_dirs.txt is gone)."""
     for role in ("plant", "controller"):
         with zipfile.ZipFile(portable_fmus[role]["path"]) as z:
@@ -74,8 +82,11 @@ def test_portable_fmus_carry_what_they_run_and_nothing_of_the_build_machine(port
         print(f"\n{role}: {size / 1e6:.1f} MB zipped, {len(names)} files")
         site = f"{PYTHON_HOME}/lib/python{sys.version_info[0]}.{sys.version_info[1]}/site-packages"
         assert f"{PYTHON_HOME}/lib/{sysconfig.get_config_var('INSTSONAME')}" in names
-        for package in ("numpy", "numba", "llvmlite", "scipy"):
+        for package in ("numpy", "scipy"):
             assert f"{site}/{package}/__init__.py" in names, package
+        assert not [n for n in names if re.search(r"numba|llvmlite|\.nb[ic]$", n) and "/_examples/numba/" not in n]
+        library = portable_fmus[role]["package"]
+        assert f"resources/{library}/{AOT_FILE}" in names
         assert not [n for n in names if "/tests/" in n or n.endswith((".h", ".pyi", ".pxd", ".c"))]
         for package in PRUNED_PACKAGES:
             subpackages = {n.split("/")[len(site.split("/")) + 1] for n in names if n.startswith(f"{site}/{package}/")
@@ -86,6 +97,30 @@ def test_portable_fmus_carry_what_they_run_and_nothing_of_the_build_machine(port
         with zipfile.ZipFile(portable_fmus[role]["path"]) as z:
             config = z.read("resources/build.json").decode()
         assert sys.prefix not in config and str(H.ROOT) not in config
+
+
+def test_portable_kernels_are_compiled_for_the_x86_64_baseline(portable_fmus, tmp_path):
+    """The ahead-of-time module has no VEX-encoded instruction (AVX, AVX2, FMA: every mnemonic starting with v
+    but verr/verw), so the FMU runs on any x86-64 CPU."""
+    objdump = shutil.which("objdump")
+    if objdump is None:
+        pytest.skip("no objdump")
+    with zipfile.ZipFile(portable_fmus["plant"]["path"]) as z:
+        module = tmp_path / AOT_FILE
+        module.write_bytes(z.read(f"resources/{portable_fmus['plant']['package']}/{AOT_FILE}"))
+    code = subprocess.run([objdump, "-d", "--no-show-raw-insn", str(module)], capture_output=True, text=True,
+                          check=True).stdout
+    mnemonics = re.findall(r"^\s+[0-9a-f]+:\s+(\S+)", code, re.MULTILINE)
+    assert len(mnemonics) > 1000 and any(m.startswith("mulsd") for m in mnemonics), len(mnemonics)
+    assert not [m for m in mnemonics if m.startswith("v") and m not in ("verr", "verw")]
+
+
+def test_portable_pair_in_the_building_python_equals_the_lean_pair_at_every_step(portable_fmus, lean_loop):
+    """fmpy in this process on the portable pair: joint states, torques and tip at every step are the lean pair's
+    bit for bit (kernels compiled ahead of time for the x86-64 baseline against numba's for this CPU)."""
+    r = H.closed_loop(portable_fmus["plant"]["path"], portable_fmus["controller"]["path"], N_STEPS)
+    for key in ("q", "tau", "tip"):
+        assert np.array_equal(r[key], lean_loop[key]), (key, np.abs(r[key] - lean_loop[key]).max())
 
 
 def test_c_host_runs_the_portable_pair_with_the_build_environment_hidden(portable_fmus, lean_final, tmp_path):
