@@ -13,7 +13,8 @@ Per FMU, one module per step:
    table), ``documentation``, ``shim`` (the libpython shim as ``binaries/linux64/<id>.so``, pythonfmu's
    binary renamed ``<id>.pythonfmu.so``; binaries only for ``PLATFORMS``) and ``archive`` (GUID from the
    content, reproducible zip);
-6. with ``portable``: ``portable`` (the FMU's own Python and the proxy that runs it out of the host's process).
+6. with ``portable``: ``aot`` (the kernels compiled ahead of time, so that the FMU needs no numba) and
+   ``portable`` (the FMU's own Python and the proxy that runs it out of the host's process).
 """
 
 # The builder is imported with this package: an FMU run in this process first would put its vendored pythonfmu

@@ -5,7 +5,8 @@ Per FMU, after ``staging`` laid out the same vendored packages as for FMI 2.0:
 1. the entry module's text is ``flexarm_fmu/fmi3_entry.py`` (pythonfmu3 finds the slave class by reading it),
    ``flexarm_fmu/fmi3_slave.py`` (the adapter that runs the FMI 2.0 slave) joins the vendored package and
    pythonfmu's Python files are vendored too (the FMI 2.0 slave classes derive from ``pythonfmu.Fmi2Slave``);
-2. the numba kernels are those the FMI 2.0 build of the same sources compiled (same vendored library name);
+2. the numba kernels are those the FMI 2.0 build of the same sources compiled (same vendored library name; a
+   portable build: its ahead-of-time module, ``harness.fmu_build.aot``);
 3. pythonfmu3's build, then the model description completed like the FMI 2.0 one (units and their
    UnitDefinitions, ModelStructure with the outputs' dependencies as value references, InitialUnknowns),
    binaries only for ``PLATFORMS_FMI3``, the libpython shim (``flexarm_fmu/shim/fmu_shim3.c``) as
