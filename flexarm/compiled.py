@@ -1,13 +1,15 @@
 """The decorator of the compiled kernels, ``compiled_kernel``, and what an ahead-of-time build of them needs.
 
 Where the package has no ahead-of-time module (``AOT_MODULE`` beside this file), ``compiled_kernel`` is
-``numba.njit(cache=True)``. A portable FMU (``harness.fmu_build.portable``) carries neither numba nor llvmlite:
-its copy of the package holds the extension module the build compiled from the kernels with ``numba.pycc``
-(``harness.fmu_build.aot``), and ``compiled_kernel`` returns the module's function of the kernel's name
-(``export_name``) instead, numba never imported. A kernel the module lacks (no code the build's warm-up ran
-called it from Python) raises an ImportError naming it when called. The module's functions take the argument
-types the warm-up passed, one signature per kernel, and check little of them (the dtype's size of an array, not
-its layout): the FMU's slave passes the same types whatever its inputs.
+``numba.njit(cache=True)``. It takes no options on purpose: ``parallel`` pycc cannot compile, and ``fastmath``
+would let LLVM contract and reorder floating-point operations differently for different CPUs, so that the
+ahead-of-time kernels, compiled for the x86-64 baseline, would no longer equal numba's for the host. A portable FMU
+(``harness.fmu_build.portable``) carries neither numba nor llvmlite: its copy of the package holds the extension
+module the build compiled from the kernels with ``numba.pycc`` (``harness.fmu_build.aot``), and ``compiled_kernel``
+returns the module's function of the kernel's name (``export_name``) instead, numba never imported. A kernel the
+module lacks (no code the build's warm-up ran called it from Python) raises an ImportError naming it when called.
+The module's functions take the argument types the warm-up passed, one signature per kernel, and check little of
+them (the dtype's size of an array, not its layout): the FMU's slave passes the same types whatever its inputs.
 """
 
 from __future__ import annotations
