@@ -78,7 +78,7 @@ def test_a_kernel_the_ahead_of_time_module_lacks_raises_an_import_error_naming_i
 
 
 
-def test_the_build_refuses_a_kernel_compiled_for_two_signatures(tmp_path, monkeypatch):
+def test_the_build_refuses_a_kernel_compiled_for_two_signatures(tmp_path):
     """An export has one signature and the ahead-of-time module no dispatch on argument types: a kernel the
     warm-up called with two (here: int and float arguments) stops the build, named."""
     import pickle
@@ -96,10 +96,6 @@ def test_the_build_refuses_a_kernel_compiled_for_two_signatures(tmp_path, monkey
     signatures = tmp_path / "signatures.pickle"
     signatures.write_bytes(pickle.dumps({"kernels__add": ("kernels", "add", [
         types.int64(types.int64, types.int64), types.float64(types.float64, types.float64)])}))
-    monkeypatch.setattr(sys, "path", list(sys.path))
-    try:
-        with pytest.raises(ValueError, match="kernels.add was compiled for 2 signatures"):
-            aot._compile(str(staging), package.name, str(signatures), str(tmp_path))
-    finally:
-        for name in [n for n in sys.modules if n.split(".")[0] == package.name]:
-            del sys.modules[name]
+    with pytest.raises(RuntimeError, match="kernels.add was compiled for 2 signatures"):
+        aot.kernels_module(staging, {"library": package.name}, signatures, tmp_path / "cache")
+    assert not (tmp_path / "cache" / "aot").exists()
