@@ -73,8 +73,9 @@ def _final(stdout: str) -> np.ndarray:
 
 def test_portable_fmus_carry_what_they_run_and_nothing_of_the_build_machine(portable_fmus):
     """The bundle: libpython, the standard library and the imported packages; no numba or llvmlite (the kernels
-    are the vendored library's ahead-of-time module, numba's caches are left out), no tests, headers, stubs or
-    unused scipy subpackages; no path of the building machine (the lean FMU's site_dirs.txt is gone)."""
+    are the vendored library's ahead-of-time module, numba's caches are left out), no tests, headers, stubs,
+    unused scipy subpackages or the standard library's database, TLS and terminal modules and their libraries;
+    no path of the building machine (the lean FMU's site_dirs.txt is gone)."""
     for role in ("plant", "controller"):
         with zipfile.ZipFile(portable_fmus[role]["path"]) as z:
             names = z.namelist()
@@ -88,6 +89,8 @@ def test_portable_fmus_carry_what_they_run_and_nothing_of_the_build_machine(port
         library = portable_fmus[role]["package"]
         assert f"resources/{library}/{AOT_FILE}" in names
         assert not [n for n in names if "/tests/" in n or n.endswith((".h", ".pyi", ".pxd", ".c"))]
+        left_out = r"/(_sqlite3|_ssl|readline|_curses)\.|/lib(sqlite3|ssl|readline)\.so"
+        assert not [n for n in names if re.search(left_out, n)]
         for package in PRUNED_PACKAGES:
             subpackages = {n.split("/")[len(site.split("/")) + 1] for n in names if n.startswith(f"{site}/{package}/")
                            and n.count("/") > len(site.split("/")) + 1}

@@ -9,7 +9,8 @@ An FMU built so holds, besides what a lean FMU holds (FMI 2.0 names; FMI 3.0: ``
 * ``resources/runtime/bin/fmu-server`` (``fmu_server.c``): the server process, which loads
 * ``resources/runtime/fmu/<id>.so``, the lean FMU's binary (the libpython shim, built without any path of the
   building machine) beside pythonfmu's ``<id>.pythonfmu.so``, and through it
-* ``resources/runtime/python``: libpython, the standard library without its tests, GUI and build tooling, and
+* ``resources/runtime/python``: libpython, the standard library without its tests, GUI, build tooling and
+  terminal, database and TLS modules (``STDLIB_EXCLUDED``), and
   the packages the slave imported during the build's warm-up with its kernels compiled ahead of time
   (``harness.fmu_build.aot``: the vendored library holds them as an extension module, and the slave imports
   neither numba nor llvmlite), each without tests,
@@ -46,12 +47,16 @@ RUNTIME = "resources/runtime"
 PYTHON_HOME = f"{RUNTIME}/python"
 SERVER = f"{RUNTIME}/bin/fmu-server"
 INNER = f"{RUNTIME}/fmu"
-BUNDLE_FORMAT = 5  # bump when what goes into the bundle changes: the cached bundles are then made anew
+BUNDLE_FORMAT = 6  # bump when what goes into the bundle changes: the cached bundles are then made anew
 
-# the standard library's parts no slave imports
+# the standard library's parts no slave imports: tests, GUI and build tooling, and the extension modules of
+# terminals, databases, TLS, audio and system accounts (with the libraries only they link: libsqlite3, libssl,
+# readline, ncurses, libnsl and Kerberos)
 STDLIB_EXCLUDED = {"test", "tests", "idle_test", "idlelib", "tkinter", "turtledemo", "ensurepip", "lib2to3", "pydoc_data", "venv",
-                   "site-packages", "dist-packages", "__pycache__"}
-STDLIB_EXCLUDED_PATTERN = re.compile(r"^(config-\d.*|_test.*|_tkinter.*|xxlimited.*|_ctypes_test.*|_xxtestfuzz.*)$")
+                   "site-packages", "dist-packages", "__pycache__", "curses", "sqlite3"}
+STDLIB_EXCLUDED_PATTERN = re.compile(r"^(config-\d.*|_test.*|_tkinter.*|xxlimited.*|_ctypes_test.*|_xxtestfuzz.*|"
+                                     r"_curses.*|readline\..*|_sqlite3\..*|_ssl\..*|nis\..*|spwd\..*|_crypt\..*|"
+                                     r"ossaudiodev\..*|audioop\..*|syslog\..*)$")
 # in every package: tests, headers, sources and stubs
 PACKAGE_EXCLUDED_DIRS = {"tests", "test", "__pycache__", "include", "_pyinstaller"}
 PACKAGE_EXCLUDED_SUFFIXES = {".pyi", ".h", ".hpp", ".c", ".cpp", ".pxd", ".pyx", ".f", ".f90", ".a", ".lib", ".typed"}
