@@ -5,7 +5,8 @@ Per FMU, after ``staging`` laid out the same vendored packages as for FMI 2.0:
 1. the entry module's text is ``flexarm_fmu/fmi3_entry.py`` (pythonfmu3 finds the slave class by reading it),
    ``flexarm_fmu/fmi3_slave.py`` (the adapter that runs the FMI 2.0 slave) joins the vendored package and
    pythonfmu's Python files are vendored too (the FMI 2.0 slave classes derive from ``pythonfmu.Fmi2Slave``);
-2. the numba kernels are those the FMI 2.0 build of the same sources compiled (same vendored library name);
+2. the numba kernels are those the FMI 2.0 build of the same sources compiled (same vendored library name; a
+   portable build: its ahead-of-time module, ``harness.fmu_build.aot``);
 3. pythonfmu3's build, then the model description completed like the FMI 2.0 one (units and their
    UnitDefinitions, ModelStructure with the outputs' dependencies as value references, InitialUnknowns),
    binaries only for ``PLATFORMS_FMI3``, the libpython shim (``flexarm_fmu/shim/fmu_shim3.c``) as
@@ -32,6 +33,7 @@ from pythonfmu3.builder import FmuBuilder
 from flexarm_fmu import interface
 from flexarm_fmu.runtime import BUILD_CONFIG, FIXED_MTIME
 
+from .aot import compiled_kernels
 from .archive import content_guid, read_zip, write_zip
 from .documentation import documentation
 from .model_description import declare_units, in_schema_order
@@ -91,10 +93,11 @@ def package(role: str, staging: Path, staged: dict, files: list, tmp: Path, out_
     if portable is not None:
         make_portable(entries, identifier, portable, cache_dir, tmp, fmi=3)
     entries["documentation/index.html"] = documentation(md, role, n_links, built_from, shimmed, portable is not None)
-    for f in sorted((staging / staged["library"] / "__pycache__").glob("*.nb[ic]")):
+    # portable: no numba to read them
+    for f in [] if portable is not None else sorted((staging / staged["library"] / "__pycache__").glob("*.nb[ic]")):
         entries[f"resources/{staged['library']}/__pycache__/{f.name}"] = f.read_bytes()
     entries["modelDescription.xml"] = md
-    token = content_guid(entries, ignore=lambda name: "/__pycache__/" in name)
+    token = content_guid(entries, ignore=compiled_kernels)
     entries["modelDescription.xml"] = md.replace(PLACEHOLDER_TOKEN.encode(), token.encode())
     out_dir.mkdir(parents=True, exist_ok=True)
     target = out_dir / interface.COMPONENTS[role].fmu_name
