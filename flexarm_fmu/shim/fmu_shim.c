@@ -178,10 +178,6 @@ FWD(fmi2EnterInitializationMode, (fmi2Component c), (R))
 FWD(fmi2ExitInitializationMode, (fmi2Component c), (R))
 FWD(fmi2Terminate, (fmi2Component c), (R))
 FWDC(fmi2Reset, (fmi2Component c), (R), w->fx.header = NULL; w->fx_seen = 0;)  /* a new slave publishes anew */
-FMI2_Export const FastExchange *flexarmFastExchangeBlock(void *c) {   /* FX_BLOCK_FUNCTION */
-    const W *w = c;
-    return w && !w->dead && w->fx.header ? &w->fx : NULL;
-}
 FWDR(fmi2GetReal, fmi2Real, fx_get)
 FWDA(fmi2GetInteger, fmi2Integer)
 FWDA(fmi2GetBoolean, fmi2Boolean)

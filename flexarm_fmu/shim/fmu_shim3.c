@@ -106,10 +106,6 @@ static int uses_start_time_vr(const fmi3ValueReference vr[], size_t nvr) {
          (R, vr, nvr, v, nv), CHECK_VALUES(fmi3Set##T))
 #define VALUE_TYPES_FORWARDED(X) X(Int32) X(Int64) X(UInt64) X(Boolean) X(String)
 VALUE_TYPES_FORWARDED(FWD_VALUES)
-FMI3_Export const FastExchange *flexarmFastExchangeBlock(void *c) {   /* FX_BLOCK_FUNCTION */
-    const W *w = c;
-    return w && !w->dead && w->fx.header ? &w->fx : NULL;
-}
 /* Float64: served from the slave's block where it allows (item 8) */
 FWDC(fmi3GetFloat64, (fmi3Instance c, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 v[], size_t nv),
      (R, vr, nvr, v, nv), CHECK_VALUES(fmi3GetFloat64) if (fx_get(&w->fx, vr, nvr, v)) return fmi3OK;)

@@ -147,9 +147,8 @@ static int send_request(Runtime *r) {
     put_u32(b, m->n_deferred);
     buf_put(b, m->deferred_vr.p, m->deferred_vr.n);
     buf_put(b, m->deferred_values.p, m->deferred_values.n);
-    uint32_t n = (uint32_t)(b->n - 4), k = (uint32_t)(r->out.n - 4);
-    memcpy(b->p, &n, 4);
-    memcpy(r->out.p, &k, 4);
+    buf_seal(b);
+    buf_seal(&r->out);
     int grown = buf_put(b, r->out.p, r->out.n);
     m->n_deferred = 0;
     m->deferred_vr.n = m->deferred_values.n = 0;

@@ -156,9 +156,14 @@ static int recv_all(int fd, unsigned char *p, size_t n) {
     return 0;
 }
 
-static int send_msg(int fd, Buf *b) {
+/* a message's length field filled in: it is complete */
+static void buf_seal(Buf *b) {
     uint32_t n = (uint32_t)(b->n - 4);
     memcpy(b->p, &n, 4);
+}
+
+static int send_msg(int fd, Buf *b) {
+    buf_seal(b);
     return send_all(fd, b->p, b->n);
 }
 

@@ -148,12 +148,10 @@ static int serve(int argc, char **argv, const char *(*load)(const char *inner),
         g_deferred_refused = 0;
         int32_t sent = status == FREED ? 0 : status;
         memcpy(out.p + 8, &sent, 4);
-        uint32_t length = (uint32_t)(out.n - 4);
-        memcpy(out.p, &length, 4);
+        buf_seal(&out);
         /* the block as this call left it (none after FREE: the instance is gone), then the RESULT, one write */
         put_exchange(&reply, status == FREED || load_error ? NULL : x->block());
-        length = (uint32_t)(reply.n - 4);
-        memcpy(reply.p, &length, 4);
+        buf_seal(&reply);
         buf_put(&reply, out.p, out.n);
         if (send_all(g_fd, reply.p, reply.n) || status == FREED) _exit(0);
     }

@@ -3,7 +3,7 @@
  * (fmu_shim.c, fmu_shim3.c) first includes its FMI version's names (fmi2_names.h, fmi3_names.h: ST, ST_OK,
  * ST_WARNING, ST_ERROR, ST_FATAL, EXPORT, INSTANCE, STATE, BYTE, GET_STATE, SET_STATE, FREE_STATE, STATE_SIZE,
  * SERIALIZE_STATE, DESERIALIZE_STATE) and defines its instance type W (fields real, worst, dead,
- * states) and refuse(W *, fmt, ...), which logs an error of the shim's own and returns ST_ERROR. */
+ * states, fx) and refuse(W *, fmt, ...), which logs an error of the shim's own and returns ST_ERROR. */
 #ifndef FLEXARM_SHIM_API_H
 #define FLEXARM_SHIM_API_H
 
@@ -12,6 +12,12 @@
 #define SHIM_TYPE(f) SHIM_PASTE(f, TYPE)     /* the function type the FMI headers declare: fmi3GetFMUStateTYPE */
 #define SHIM_STR_(x) #x
 #define SHIM_STR(x) SHIM_STR_(x)
+
+/* FX_BLOCK_FUNCTION (fast_exchange.h): the instance's block for a portable FMU's runtime server */
+EXPORT const FastExchange *flexarmFastExchangeBlock(void *c) {
+    const W *w = c;
+    return w && !w->dead && w->fx.header ? &w->fx : NULL;
+}
 
 /* A forwarded call: the worst status logged during it is returned if worse than the wrapper's (header of
  * fmu_shim.c / fmu_shim3.c), and after a fatal the instance refuses every call. params: full parameter list
