@@ -41,17 +41,25 @@ def step_closed_loop(plant, controller, t0: float, step: float, n_steps: int, co
     ``.outputs(t, q, dq)`` (with ``.tau``). At each t_k, after the exchange, ``observe(k, t_k, plant, command)`` is called with the
     controller's outputs ``command``; it may raise to end the run. Errors of ``plant.step`` propagate."""
     check_coupling(coupling)
+    sensing = getattr(controller, "uses_sensors", False)  # a controller that takes the strain and tip signals
     measured = plant.measurement
+    readings = plant.readings if sensing else None
     for k in range(n_steps + 1):
         t = t0 + step * k
-        command = controller.outputs(t, measured.q, measured.dq)
+        if sensing:
+            command = controller.outputs(t, measured.q, measured.dq, readings)
+        else:
+            command = controller.outputs(t, measured.q, measured.dq)
         if observe is not None:
             observe(k, t, plant, command)
         if k == n_steps:
             return
-        previous = plant.measurement
+        previous, previous_readings = plant.measurement, plant.readings if sensing else None
         try:
             plant.step(command.tau, step)
         except Exception as exc:
             raise PlantStepError(k, t, command.tau) from exc
-        measured = previous if coupling == "jacobi" else plant.measurement
+        if coupling == "jacobi":
+            measured, readings = previous, previous_readings
+        else:
+            measured, readings = plant.measurement, plant.readings if sensing else None

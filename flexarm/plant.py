@@ -40,15 +40,17 @@ class ArmPlant:
     """The FEM arm of ``model`` from rest at ``q0`` (joint angles, or every coordinate including q_f) at
     ``time`` (s)."""
 
-    def __init__(self, model: Model, q0, settings: IntegratorSettings | None = None, time: float = 0.0):
+    def __init__(self, model: Model, q0, settings: IntegratorSettings | None = None, time: float = 0.0,
+                 sensors=None):
         self.model = model
         self.settings = settings or IntegratorSettings()
+        self.sensors = sensors  # flexarm.sensors.NoisySensors, or None: the joint encoders only
         self.restore(initial_state(model, q0, time=time))
 
     def restore(self, state: PlantState) -> None:
         """Continue from ``state`` (a copy of one this plant had)."""
         self.state = state
-        self._measurement = self._outputs = self._output_vector = None
+        self._measurement = self._outputs = self._output_vector = self._readings = None
 
     def step(self, tau, h: float) -> None:
         """Advance over h with tau held. ValueError (bad tau or h) or IntegratorError leave the plant as it was."""
@@ -62,6 +64,14 @@ class ArmPlant:
             n = self.model.n_links
             self._measurement = JointState(self.state.q[:n], self.state.qd[:n])
         return self._measurement
+
+    @property
+    def readings(self):
+        """The strain gauges' and the tip accelerometer's sample at this state (``flexarm.sensors``), None
+        without sensors; one noise draw per state."""
+        if self._readings is None and self.sensors is not None:
+            self._readings = self.sensors.read(self.state.q, self.state.qd, self.state.qdd)
+        return self._readings
 
     @property
     def outputs(self) -> PlantOutputs:

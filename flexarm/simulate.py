@@ -14,6 +14,9 @@ Variants (``run_variant``), all on the paper arm as the plant (n_e = 2 by defaul
 * ``"robust"``: stable-inversion trajectory with Eq. 8, Kp = 152, Kv = 76;
 * ``"adaptive"``: the robust law with the feedforward scheduled on an online payload estimate started at 0 kg
   (``flexarm.payload``), along a payload family (default stage 1 at 0, 2.5 and 5 kg).
+* ``"tip-robust"``: the feedforward of Eq. 7 with a tip-space state feedback on an observer of the elastic
+  state and of the arm's parameters, fed by the plant's strain gauges and tip accelerometer with their noise
+  (``flexarm.tip_robust``, ``flexarm.sensors``).
 
 The stable-inversion trajectory is passed in (``trajectory_si``); it is produced by ``flexarm.inversion``.
 
@@ -48,11 +51,12 @@ from .params import PAPER_ARM, ArmParameters
 from .plant import ArmPlant
 from .prediction import DelayCompensatedController
 from .reference import CircleTrajectory
+from .sensors import NoisySensors, SensorSettings
 from .trajectory import Trajectory
 
 __all__ = ["SimulationResult", "ClosedLoopError", "simulate_closed_loop", "run_variant", "VARIANTS"]
 
-VARIANTS = ("rigid", "feedforward", "robust", "adaptive")
+VARIANTS = ("rigid", "feedforward", "robust", "adaptive", "tip-robust")
 ADAPTIVE_PAYLOADS = (0.0, 2.5, 5.0)  # kg: the family the adaptive variant is given when none is passed
 
 
@@ -145,7 +149,7 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
                          max_joint_error: float = 1.0, record_every: int = 1,
                          coupling: str = "gauss-seidel", compensate_delay: bool = False,
                          max_wall_s: float | None = None, controller=None,
-                         plant_modes: int | None = None) -> SimulationResult:
+                         plant_modes: int | None = None, sensors: SensorSettings | None = None) -> SimulationResult:
     """Sampled-data closed loop of the Eq. 8 law on the FEM plant over the trajectory window.
 
     plant_params: the plant (its own mesh; ``payload`` overrides its payload_mass if given).
@@ -167,6 +171,8 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
     see WALL_LIMIT_S).
     ``controller``: a prebuilt controller for the trajectory (``flexarm.payload.PayloadController``) instead of
     ``ArmController(nominal, trajectory, settings)``; its payload estimate is recorded.
+    ``sensors``: the plant's strain gauges and tip accelerometer with their noise (``flexarm.sensors``), read by a
+    controller that takes them (``flexarm.tip_robust``); None: the joint encoders only.
     ``plant_modes``: the plant in that many reduced coordinates per link (``flexarm.model.build_model``; the
     plant FMU's are ``flexarm.model.plant_modes``), default the nodal mesh; the result's q is then the reduced
     coordinates.
@@ -202,7 +208,8 @@ def simulate_closed_loop(plant_params: ArmParameters, nominal_params: ArmParamet
 
     # Like the plant FMU and a real arm: at rest and undeformed at the first desired joint angles (stage 1
     # leaves |q_f(t_start)| < 1e-6, WINDOW_END_TOLERANCE), so both paths start from the same state.
-    plant = ArmPlant(plant_model, ref(t0).q_rd, integrator_settings, time=t0)
+    plant = ArmPlant(plant_model, ref(t0).q_rd, integrator_settings, time=t0,
+                     sensors=None if sensors is None else NoisySensors(plant_model, sensors))
 
     kept = np.unique(np.append(np.arange(0, n_steps + 1, int(record_every)), n_steps))
     slot = [-1] * (n_steps + 1)  # row of each communication point in the result, -1 if not kept
@@ -274,7 +281,7 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
                 settings: ControllerSettings | None = None,
                 integrator_settings: IntegratorSettings | None = None, record_every: int = 1,
                 extra_rest: float = 0.0, coupling: str = "gauss-seidel", family=None,
-                t_end: float | None = None) -> SimulationResult:
+                t_end: float | None = None, sensor_settings: SensorSettings | None = None) -> SimulationResult:
     """Run one of the paper's scenarios on the FEM plant with a tip payload of ``payload_kg``.
 
     ``extra_rest`` (s) continues the run past the trajectory's end with the final reference held, to see
@@ -287,7 +294,9 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
     trajectory_si's metadata, else ``CircleTrajectory()``) on ``times`` (default: trajectory_si's grid, else
     [-rest, T + rest] at ``grid_step``). ``settings`` overrides the gains (the "feedforward" variant always
     has feedback off). "adaptive": ``family`` (a ``flexarm.payload.PayloadFamily`` containing trajectory_si's
-    payload) or, if None, stage 1 solved at ``ADAPTIVE_PAYLOADS`` beside trajectory_si.
+    payload) or, if None, stage 1 solved at ``ADAPTIVE_PAYLOADS`` beside trajectory_si. "tip-robust": the plant's
+    sensors with ``sensor_settings`` (default ``SensorSettings()``); under ``coupling="jacobi"`` the controller
+    accounts for the one-step delay of the measurement.
     """
     if variant not in VARIANTS:
         raise ValueError(f"variant = {variant!r} must be one of {VARIANTS}")
@@ -311,7 +320,16 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
         nominal = (ArmParameters.from_dict(arm) if arm is not None else plant_params).replace(payload_mass=0.0)
         if variant == "feedforward":
             settings = settings.replace(feedback=False)
-    controller = None
+    controller, sensors = None, None
+    if variant == "tip-robust":
+        from .tip_robust import TipRobustController, TipRobustSettings, tip_robust_design
+
+        tip_settings = TipRobustSettings(measurement_delay=1 if coupling == "jacobi" else 0)
+        sensors = sensor_settings or SensorSettings()
+        nominal_model = build_model(nominal)
+        controller = TipRobustController(nominal_model, trajectory,
+                                         tip_robust_design(nominal_model, trajectory, tip_settings, sensors, step),
+                                         tip_settings, sensors, lead=settings.lead(step))
     if variant == "adaptive":
         from .inversion import solve_payload_family
         from .payload import PayloadController
@@ -323,4 +341,4 @@ def run_variant(variant: str, payload_kg: float, trajectory_si: Trajectory | Non
     return simulate_closed_loop(plant_params, nominal, trajectory, settings, step=step, payload=payload_kg,
                                 integrator_settings=integrator_settings, variant=variant, record_every=record_every,
                                 t_end=trajectory.t_end + extra_rest if t_end is None else t_end,
-                                coupling=coupling, controller=controller)
+                                coupling=coupling, controller=controller, sensors=sensors)

@@ -35,6 +35,8 @@ from .progress import progress_bar
 RUN_KEYS = ("stop_time", "step", "coupling", "variant")
 # the controller parameters of each variant the FMUs run (flexarm.simulate.VARIANTS)
 VARIANT_PARAMETERS = {"robust": {}, "adaptive": {"controller.payload_estimation": True}}
+# the variants only the in-process engine runs: the FMUs have no strain or tip-acceleration signals
+IN_PROCESS_VARIANTS = ("tip-robust",)
 
 
 ENGINES = ("fmu", "inprocess")
@@ -135,7 +137,8 @@ def _run_in_process(plant_fmu: str, controller_fmu: str, case: dict, plant_start
                          f"and varies only {', '.join(IN_PROCESS_PARAMETERS)}: not {unsupported}")
     plant_arm, trajectory, family = _baked(plant_fmu, controller_fmu)
     n = plant_arm.n_links
-    per_link = {k: (float(plant_start[k]),) * n for k in ("youngs_modulus", "density") if k in plant_start}
+    per_link = {k: (tuple(float(v) for v in plant_start[k]) if isinstance(plant_start[k], (list, tuple))
+                    else (float(plant_start[k]),) * n) for k in ("youngs_modulus", "density") if k in plant_start}
     payload = float(plant_start.get("payload_mass", 0.0))
     result = run_variant(variant, payload, trajectory, plant_params=plant_arm.replace(**per_link),
                          step=float(case.get("step", 1e-3)), family=family, t_end=case.get("stop_time"))
@@ -199,26 +202,49 @@ def payload_sweep(payloads, **common) -> list[dict]:
 
 
 def monte_carlo_cases(n: int, seed: int = 0, spread: float = 0.05, payload_range=(0.0, 5.0), nominal=None,
-                      **common) -> list[dict]:
+                      per_link: bool = False, **common) -> list[dict]:
     """``n`` cases: Young's modulus and density uniform within +-``spread`` of ``nominal`` (default those of
-    ``flexarm.params.PAPER_ARM``, Table 1), payload uniform in ``payload_range``; reproducible from ``seed``."""
+    ``flexarm.params.PAPER_ARM``, Table 1), payload uniform in ``payload_range``; reproducible from ``seed``.
+    ``per_link``: each link draws its own E and rho (lists, one value per link; the in-process engine only)."""
     from flexarm.params import PAPER_ARM
 
     nominal = {"youngs_modulus": PAPER_ARM.youngs_modulus[0], "density": PAPER_ARM.density[0], **(nominal or {})}
     rng = np.random.default_rng(seed)
     lo, hi = payload_range
-    return [{"payload_mass": float(rng.uniform(lo, hi)),
-             "youngs_modulus": float(nominal["youngs_modulus"] * rng.uniform(1 - spread, 1 + spread)),
-             "density": float(nominal["density"] * rng.uniform(1 - spread, 1 + spread)), **common}
-            for _ in range(n)]
+    links = PAPER_ARM.n_links
+
+    def draw(value):
+        if per_link:
+            return [float(value * f) for f in rng.uniform(1 - spread, 1 + spread, links)]
+        return float(value * rng.uniform(1 - spread, 1 + spread))
+
+    return [{"payload_mass": float(rng.uniform(lo, hi)), "youngs_modulus": draw(nominal["youngs_modulus"]),
+             "density": draw(nominal["density"]), **common} for _ in range(n)]
 
 
-def variant_cases(cases: list[dict], variants=("robust", "adaptive")) -> list[dict]:
-    """Every case once per controller variant (``VARIANT_PARAMETERS``), labelled by ``variant``."""
-    unknown = [v for v in variants if v not in VARIANT_PARAMETERS]
+def box_corners(spread: float = 0.05, payload_range=(0.0, 5.0), nominal=None, **common) -> list[dict]:
+    """The 8 corners of the uncertainty box of ``monte_carlo_cases``: payload at either end of
+    ``payload_range`` x Young's modulus and density (all links alike) at 1 -+ ``spread`` of ``nominal``."""
+    from flexarm.params import PAPER_ARM
+
+    nominal = {"youngs_modulus": PAPER_ARM.youngs_modulus[0], "density": PAPER_ARM.density[0], **(nominal or {})}
+    return [{"payload_mass": float(m), "youngs_modulus": float(nominal["youngs_modulus"] * e),
+             "density": float(nominal["density"] * r), **common}
+            for m in payload_range for e in (1 - spread, 1 + spread) for r in (1 - spread, 1 + spread)]
+
+
+def variant_cases(cases: list[dict], variants=("robust", "adaptive"), engine: str = "fmu") -> list[dict]:
+    """Every case once per controller variant (``VARIANT_PARAMETERS``; with ``engine="inprocess"`` also
+    ``IN_PROCESS_VARIANTS``), labelled by ``variant``."""
+    known = (*VARIANT_PARAMETERS, *IN_PROCESS_VARIANTS) if engine == "inprocess" else tuple(VARIANT_PARAMETERS)
+    unknown = [v for v in variants if v not in known]
     if unknown:
-        raise ValueError(f"variants {unknown} have no FMU parameters (one of {', '.join(VARIANT_PARAMETERS)})")
-    return [{**case, "variant": v, **VARIANT_PARAMETERS[v]} for case in cases for v in variants]
+        only = [v for v in unknown if v in IN_PROCESS_VARIANTS]
+        if only:
+            raise ValueError(f"variant {only[0]} runs in process only (--engine inprocess): the FMUs have no strain "
+                             "or tip-acceleration signals")
+        raise ValueError(f"variants {unknown} have no FMU parameters (one of {', '.join(known)})")
+    return [{**case, "variant": v, **VARIANT_PARAMETERS.get(v, {})} for case in cases for v in variants]
 
 
 def variant_summary(rows: list[dict]) -> dict:

@@ -209,6 +209,10 @@ def test_a_fmus_folder_without_fmus_is_refused(tmp_path, monkeypatch, capsys):
     (["regress", "--plant", "plant.fmu"], "--plant and --controller go together"),
     (["regress", "--scenario", "payload9"], "no such scenario (one of payload0_gauss-seidel"),
     (["bench", "--fmu"], "the following arguments are required: MODE"),
+    (["simulate", "--variant", "tip-robust"], "--variant tip-robust runs in process only (--engine inprocess)"),
+    (["batch", "--samples", "2", "--variants", "tip-robust"], "variant tip-robust runs in process only"),
+    (["batch", "--samples", "2", "--per-link"], "--per-link runs with --engine inprocess only"),
+    (["batch", "--corners", "--spread", "1.5"], "--spread: 1.5 is not a number in [0, 1)"),
 ])
 def test_arguments_are_checked_before_anything_is_built_or_run(argv, message, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)

@@ -16,7 +16,8 @@ log = logging.getLogger("harness.cli")
 
 # The controller FMU's parameters of each variant it runs; "rigid" has its own trajectory (in process only).
 FMU_VARIANTS = {"robust": {}, "feedforward": {"feedback": False}, "adaptive": {"payload_estimation": True}}
-VARIANTS = ("rigid", "feedforward", "robust", "adaptive")  # flexarm.simulate.VARIANTS (checked by a test)
+VARIANTS = ("rigid", "feedforward", "robust", "adaptive", "tip-robust")  # flexarm.simulate.VARIANTS (a test checks)
+BATCH_VARIANTS = ("robust", "adaptive", "tip-robust")  # harness.batch: VARIANT_PARAMETERS, IN_PROCESS_VARIANTS
 COUPLINGS = ("gauss-seidel", "jacobi")
 # The options only one engine reads (argparse dest: flag). The fmu engine runs built FMUs; the in-process loop
 # computes its own trajectory from the arm and tip path options and has no FMU start values, master step or coupling.
@@ -39,7 +40,8 @@ def register(commands) -> None:
     options.add_fmus_option(sim)
     sim.add_argument("--variant", choices=VARIANTS, default="robust",
                      help="robust (Eq. 8, default), feedforward (Eq. 7 alone), adaptive (payload estimated online), "
-                          "rigid (rigid inverse; in process only)")
+                          "tip-robust (tip feedback on an observer fed by strain gauges and a tip accelerometer; in "
+                          "process only), rigid (rigid inverse; in process only)")
     sim.add_argument("--payload", type=options.non_negative_float, default=0.0,
                      help="tip payload unknown to the controller (kg)")
     sim.add_argument("--step", type=options.positive_float, default=1e-3, help="communication step (s), engine fmu")
@@ -62,10 +64,18 @@ def register(commands) -> None:
     batch = commands.add_parser("batch", help="sweeps and Monte Carlo through the FMUs on Dask")
     options.add_fmus_option(batch)
     batch.add_argument("--payload", type=float, nargs="*", default=[], help="payload masses (kg)")
-    batch.add_argument("--samples", type=int, default=0, help="Monte Carlo runs (+-5 %% E and rho, payload 0-5 kg)")
+    batch.add_argument("--samples", type=int, default=0,
+                       help="Monte Carlo runs (E and rho within +-SPREAD, payload 0-5 kg)")
+    batch.add_argument("--spread", type=options.fraction, default=0.05,
+                       help="Monte Carlo: relative half-width of the E and rho draws (default 0.05)")
+    batch.add_argument("--corners", action="store_true",
+                       help="the 8 corners of the box: payload 0 and 5 kg x E and rho at 1 -+ SPREAD")
+    batch.add_argument("--per-link", action="store_true",
+                       help="Monte Carlo: each link draws its own E and rho (engine inprocess)")
     batch.add_argument("--seed", type=int, default=0)
-    batch.add_argument("--variants", nargs="+", choices=list(FMU_VARIANTS), default=None,
-                       help="controller variants per case (default: robust; robust and adaptive with --samples)")
+    batch.add_argument("--variants", nargs="+", choices=list(BATCH_VARIANTS), default=None,
+                       help="controller variants per case (default: robust; robust and adaptive with --samples; "
+                            "tip-robust with --engine inprocess)")
     batch.add_argument("--engine", choices=["fmu", "inprocess"], default="fmu",
                        help="fmu: the FMUs; inprocess: the same cases without FMI (the FMUs' own arm and trajectory)")
     batch.add_argument("--workers", type=options.positive_int, default=None,
@@ -278,19 +288,24 @@ def _simulate_fmu(args) -> int:
 
 # ----------------------------------------------------------------------------------------------------- batch
 def cmd_batch(args) -> int:
-    from harness.batch import (TABLE_SUFFIXES, monte_carlo_cases, payload_sweep, plot_summary, run_batch,
-                               summary_table, variant_cases, variant_summary, write_table)
+    from harness.batch import (TABLE_SUFFIXES, box_corners, monte_carlo_cases, payload_sweep, plot_summary,
+                               run_batch, summary_table, variant_cases, variant_summary, write_table)
 
     from .output import progress_enabled
 
-    options.writable_file(args.out, TABLE_SUFFIXES)
     cases = payload_sweep(args.payload) if args.payload else []
+    if args.per_link and args.engine != "inprocess":
+        raise ValueError("--per-link runs with --engine inprocess only: the plant FMU has one E and one rho for all "
+                         "links")
+    if args.corners:
+        cases += box_corners(args.spread)
     if args.samples:
-        cases += monte_carlo_cases(args.samples, args.seed)
+        cases += monte_carlo_cases(args.samples, args.seed, spread=args.spread, per_link=args.per_link)
     if not cases:
-        raise ValueError("nothing to run: give --payload KG ... and/or --samples N")
+        raise ValueError("nothing to run: give --payload KG ..., --corners and/or --samples N")
     variants = args.variants or (["robust", "adaptive"] if args.samples else ["robust"])
-    cases = variant_cases(cases, variants)
+    cases = variant_cases(cases, variants, engine=args.engine)
+    options.writable_file(args.out, TABLE_SUFFIXES)
     plant, controller = options.fmus(args)
     log.info("batch: %d runs of %s", len(cases), options.what_ran(plant, controller))
     rows = run_batch(plant, controller, cases, workers=args.workers, scheduler=args.scheduler,
