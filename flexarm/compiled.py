@@ -1,4 +1,5 @@
-"""The decorator of the compiled kernels, ``compiled_kernel``, and what an ahead-of-time build of them needs.
+"""The decorators of the compiled kernels, ``compiled_kernel``, and of their passes, ``compiled_pass``, and what an
+ahead-of-time build of them needs.
 
 Where the package has no ahead-of-time module (``AOT_MODULE`` beside this file), ``compiled_kernel`` is
 ``numba.njit(cache=True)``. It takes no options on purpose: ``parallel`` pycc cannot compile, and ``fastmath``
@@ -10,6 +11,15 @@ returns the module's function of the kernel's name (``export_name``) instead, nu
 module lacks (no code the build's warm-up ran called it from Python) raises an ImportError naming it when called.
 The module's functions take the argument types the warm-up passed, one signature per kernel, and check little of
 them (the dtype's size of an array, not its layout): the FMU's slave passes the same types whatever its inputs.
+
+A pass (``compiled_pass``) is a part of a kernel written as its own function and called only from kernels:
+``numba.njit(inline="always", cache=True)``. Numba inlines its IR into every kernel that calls it, so the
+kernel compiles to one function, as if the pass were written out; a call of a separately compiled function
+would pass each array as its fields and check a status on return. A pass takes its arrays and scalars as
+explicit arguments, at most 30: CPython compiles a call with more as a call with ``*args``
+(CALL_FUNCTION_EX), which numba does not inline. The ahead-of-time module exports no pass: pycc compiles
+each into the kernels that call it; with the module present, ``compiled_pass`` returns a function that
+raises a TypeError naming the pass when called from Python.
 """
 
 from __future__ import annotations
@@ -44,13 +54,32 @@ def _not_compiled(function):
     return missing
 
 
+def _inlined_only(function):
+    name = f"{function.__module__}.{function.__qualname__}"
+
+    def inlined(*args, **kwargs):
+        raise TypeError(f"{name} is a pass of compiled kernels: the ahead-of-time module compiled it into the "
+                        "kernels that call it and exports no function of its own")
+
+    inlined.__name__, inlined.__qualname__ = function.__name__, function.__qualname__
+    return inlined
+
+
 if _aot is None:
     import numba
 
     def compiled_kernel(function):
         """``function`` compiled by numba on first call, cached on disk."""
         return numba.njit(cache=True)(function)
+
+    def compiled_pass(function):
+        """``function`` inlined by numba into the kernels that call it (module docstring)."""
+        return numba.njit(inline="always", cache=True)(function)
 else:
+    def compiled_pass(function):
+        """A pass the ahead-of-time kernels carry compiled in; not callable from Python."""
+        return _inlined_only(function)
+
     def compiled_kernel(function):
         """``function``'s ahead-of-time compiled version."""
         compiled = getattr(_aot, export_name(function), None)

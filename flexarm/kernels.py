@@ -1,11 +1,29 @@
 """Compiled kernels of the floating-frame FEM dynamics (``flexarm.model`` docstring: Eqs. 1, 2, 4, 5).
 
-One evaluation of M, V and g (``compute_all_terms``) is a single pass over the links, each link in three
-steps written out in one function (its body terms, their scatter through the chain Jacobians into M, V, g with
-the bending forces, and the frame of the next link): numba calls separate compiled functions without inlining
-them, and as four functions the same steps made the integrator's step 12-22 % slower. Each link touches only
-the columns its frame depends on (earlier joints and the coordinates of earlier tips), so the cost is
+One evaluation of M, V and g (``compute_all_terms``) is a single sweep over the links from the base, each link
+in named passes (``compiled_pass``: inlined by numba into the kernel, ``flexarm.compiled``):
+
+* ``_link_body``: the link's body terms at its coordinates, the shape integrals S, J and M_ff q_f; for the
+  quadratic geometry ``_foreshortening_terms`` adds what the foreshortening adds to them;
+* ``_scatter_link``: its body generalized forces M_i gamma_i + h_i, gravity forces and mass matrix, mapped
+  through the chain Jacobians into M, V and g; for the quadratic geometry ``_foreshortening_scatter`` adds
+  the axial couplings and forces and ``_bending_forces`` the fourth-order bending force;
+* ``_next_frame``: the frame of the next link at the deformed tip (for the quadratic geometry the
+  foreshortened one, ``_forms``), its chain Jacobians and velocity-product accelerations.
+
+Between the passes the sweep carries the frame (angle, rate, the velocity-product accelerations of origin
+and angle) and the chain Jacobians jo, jt with their active columns. Each link touches only the columns its
+frame depends on (earlier joints and the coordinates of earlier tips), so the cost is
 O(n^2 + n * n_link_dof^2) for the nodal model.
+
+The kernel compiles without reference counting (tests/test_compiled.py checks it). Numba binds each array
+argument of an inlined pass to a new variable, with an incref and a decref, and llvmlite's refprune removes
+such a pair only where no other decref and no path that raises lies between them; left in, the pairs of
+every pass and link make an evaluation of the paper arm's M, V, g take 1.6 times as long. So no pass calls
+anything that can raise (``np.divide``, not ``/``, which checks for a zero divisor; no separately compiled
+kernel), no array is last used inside a branch of a pass (the quadratic geometry's additions that need
+arrays of their own are passes of their own, which the kernel calls under ``if quadratic``), and the loop
+over the links has one exit (a ``break`` would give every array a decref at each).
 
 Workspace (Pinocchio's Data): ``new_workspace`` allocates the outputs M, V, G and the kernel's scratch once;
 an algorithm that evaluates the terms many times (the integrator's Newton loop) allocates it once per call.
@@ -18,7 +36,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .compiled import compiled_kernel
+from .compiled import compiled_kernel, compiled_pass
 
 
 class KernelData(NamedTuple):
@@ -63,7 +81,7 @@ def new_workspace(n_dof, n_links):
             np.empty((7, n_link_dof)), np.empty(n_dof, np.int64))
 
 
-@compiled_kernel
+@compiled_pass
 def _forms(h, q, qd, f0, hq, hqd):
     """hq = H q_f, hqd = H q_f' for the link whose coordinates start at f0, and the quadratic forms
     (q_f^T H q_f, q_f'^T H q_f, q_f'^T H q_f')."""
@@ -84,12 +102,13 @@ def _forms(h, q, qd, f0, hq, hqd):
     return qhq, qdhq, qdhqd
 
 
-@compiled_kernel
+@compiled_pass
 def _foreshortening_terms(i, f0, q, qd, thetad, h_mass, h_moment, virtual_shape, virtual_h, M, hq, row, hf, bq, bqd):
-    """What the quadratic geometry adds to link i's body terms (module docstring): returns (sum m u, sum m u',
-    velocity part of sum m u'', sum m (2 x u + u^2), addition to h_theta); fills hq = sum m H q, row (angle-
-    elastic inertia), hf (elastic velocity-product forces) and adds sum m (H q)(H q)^T to the elastic block of
-    M. The parts linear in H come from Hm and Hx, the bilinear ones from the compressed points (B_j, n_j)."""
+    """What the quadratic geometry adds to link i's body terms (``flexarm.model`` docstring): returns (sum m u,
+    sum m u', velocity part of sum m u'', sum m (2 x u + u^2), addition to h_theta); fills hq = sum m H q, row
+    (angle-elastic inertia), hf (elastic velocity-product forces) and adds sum m (H q)(H q)^T to the elastic
+    block of M. The parts linear in H come from Hm and Hx, the bilinear ones from the compressed points (B_j,
+    n_j)."""
     me = hq.shape[0]
     sxd = 0.0  # sum m u' = -q'^T Hm q
     sxdd = 0.0  # velocity part of sum m u'' = -q'^T Hm q'
@@ -145,6 +164,176 @@ def _foreshortening_terms(i, f0, q, qd, thetad, h_mass, h_moment, virtual_shape,
     return -0.5 * qhq, sxd, sxdd, -qgq + uu, hth
 
 
+@compiled_pass
+def _link_body(i, f0, q, qd, first_moment, j0, sbar, mff, mq):
+    """Body terms of link i at its coordinates (starting at f0): fills mq = M_ff q_f and returns (S_x, S_y,
+    S_y', q_f'^T M_ff q_f, J); the quadratic geometry adds ``_foreshortening_terms``."""
+    me = sbar.shape[1]
+    sy = 0.0
+    syd = 0.0
+    qmq = 0.0
+    qdmq = 0.0
+    for k in range(me):
+        sy += sbar[i, k] * q[f0 + k]
+        syd += sbar[i, k] * qd[f0 + k]
+        acc = 0.0
+        for l in range(me):
+            acc += mff[i, k, l] * q[f0 + l]
+        mq[k] = acc
+        qmq += q[f0 + k] * acc
+        qdmq += qd[f0 + k] * acc
+    return first_moment[i], sy, syd, qdmq, j0[i] + qmq
+
+
+@compiled_pass
+def _scatter_link(i, f0, c, s, thetad, sx, sy, syd, qdmq, jth, sxd, sxdd, hth, gam0, gam1, gth, mass, sbar, sxb,
+                  mff, gravity, quadratic, mq, jo, jt, active, na, M, V, G):
+    """Link i's body generalized forces M_i gamma_i + h_i and gravity forces Q_i, and its body mass matrix M_i,
+    mapped through the chain Jacobians jo, jt (active columns ``active[:na]``) into M, V and G:
+    M += J_i^T M_i J_i, V += J_i^T (M_i gamma_i + h_i), G -= J_i^T Q_i. The quadratic geometry's body terms
+    (sxd, sxdd, hth, gth) enter the origin and angle forces here, its elastic ones ``_foreshortening_scatter``."""
+    me = sbar.shape[1]
+    rs0 = c * sx - s * sy  # R S (world first moment)
+    rs1 = s * sx + c * sy
+    ers0 = -rs1  # E R S
+    ers1 = rs0
+    rey0 = -s  # R e_y
+    rey1 = c
+    m = mass[i]
+    # Body generalized forces M_i gamma_i + h_i (origin, angle, elastic) and gravity forces Q_i.
+    fo0 = m * gam0 - thetad * thetad * rs0 + 2.0 * thetad * syd * (-c)
+    fo1 = m * gam1 - thetad * thetad * rs1 + 2.0 * thetad * syd * (-s)
+    fth = ers0 * gam0 + ers1 * gam1 + 2.0 * thetad * qdmq
+    rey_gam = rey0 * gam0 + rey1 * gam1
+    qo0 = m * gravity[0]
+    qo1 = m * gravity[1]
+    qth = gravity[0] * ers0 + gravity[1] * ers1
+    rey_g = gravity[0] * rey0 + gravity[1] * rey1
+    if quadratic:  # h_o += 2 theta' S_x' E R e_x + S_x'' R e_x, and M_i gamma_i of the angle's gth
+        fo0 += 2.0 * thetad * sxd * (-s) + sxdd * c + ers0 * gth
+        fo1 += 2.0 * thetad * sxd * c + sxdd * s + ers1 * gth
+        fth += hth + jth * gth
+    for ia in range(na):
+        a = active[ia]
+        ja0 = jo[0, a]
+        ja1 = jo[1, a]
+        jta = jt[a]
+        V[a] += ja0 * fo0 + ja1 * fo1 + jta * fth
+        G[a] -= ja0 * qo0 + ja1 * qo1 + jta * qth
+        for ib in range(na):
+            b = active[ib]
+            M[a, b] += (m * (ja0 * jo[0, b] + ja1 * jo[1, b]) + ers0 * (ja0 * jt[b] + jta * jo[0, b])
+                        + ers1 * (ja1 * jt[b] + jta * jo[1, b]) + jth * jta * jt[b])
+        proj = ja0 * rey0 + ja1 * rey1
+        for k in range(me):
+            cpl = proj * sbar[i, k] + jta * sxb[i, k]
+            M[a, f0 + k] += cpl
+            M[f0 + k, a] += cpl
+    for k in range(me):
+        V[f0 + k] += sbar[i, k] * rey_gam - thetad * thetad * mq[k]
+        G[f0 + k] -= sbar[i, k] * rey_g
+        for l in range(me):
+            M[f0 + k, f0 + l] += mff[i, k, l]
+
+
+@compiled_pass
+def _foreshortening_scatter(i, f0, c, s, gam0, gam1, gth, sxb, gravity, hq, row, hf, jo, jt, active, na, M, V, G):
+    """What the quadratic geometry adds to link i's scatter after ``_scatter_link``: the axial row -hq^T of
+    the origin-elastic block dS/dq and the angle-elastic row into M; the elastic forces' centrifugal stiffening
+    theta'^2 sum m x H q (in hf) and axial parts of M_of^T gamma and g into V and G."""
+    me = hq.shape[0]
+    for ia in range(na):  # the origin-elastic block dS/dq has the axial row -hq^T
+        a = active[ia]
+        jta = jt[a]
+        projx = jo[0, a] * c + jo[1, a] * s
+        for k in range(me):
+            cpl = jta * row[k] - projx * hq[k]
+            M[a, f0 + k] += cpl
+            M[f0 + k, a] += cpl
+    rex_gam = c * gam0 + s * gam1
+    rex_g = c * gravity[0] + s * gravity[1]
+    for k in range(me):  # includes the centrifugal stiffening theta'^2 sum m x H q; axial parts of M_of^T gamma, g
+        V[f0 + k] += hf[k] - hq[k] * rex_gam + (sxb[i, k] + row[k]) * gth
+        G[f0 + k] += hq[k] * rex_g
+
+
+@compiled_pass
+def _bending_forces(i, f0, q, bending_weight, bending_slope, bending_curvature, G):
+    """The quadratic geometry's d/dq of 1/2 int EI w''^2 w'^2 for link i, added to G."""
+    me = bending_slope.shape[2]
+    for b in range(bending_weight.shape[1]):
+        ws = 0.0
+        wc = 0.0
+        for k in range(me):
+            ws += bending_slope[i, b, k] * q[f0 + k]
+            wc += bending_curvature[i, b, k] * q[f0 + k]
+        e = bending_weight[i, b] * wc * ws
+        for k in range(me):
+            G[f0 + k] += e * (ws * bending_curvature[i, b, k] + wc * bending_slope[i, b, k])
+
+
+@compiled_pass
+def _next_frame(i, f0, q, qd, c, s, theta, thetad, gam0, gam1, gth, ux, uxd, uxdd, tip_w, tip_s, quadratic, htq,
+                jo, jt, active, na):
+    """Frame of link i+1: origin at the deformed tip (ux, w(L)) of link i, angle turned by its tip slope (the
+    quadratic geometry: ux = L - 1/2 q^T H(L) q with rate uxd, velocity part of its second derivative uxdd and
+    htq = H(L) q_f; ux = L for the linear one). Updates the chain Jacobians jo, jt and the active columns;
+    returns (theta, theta', gamma_o (2), gth, na) of the new frame. Only the coordinates with a non-zero tip
+    weight enter (the tip node's two for the nodal linear model)."""
+    me = tip_w.shape[1]
+    rey0 = -s  # R e_y
+    rey1 = c
+    wt = 0.0
+    wtd = 0.0
+    slope = 0.0
+    sloped = 0.0
+    for k in range(me):
+        if tip_w[i, k] != 0.0:
+            wt += tip_w[i, k] * q[f0 + k]
+            wtd += tip_w[i, k] * qd[f0 + k]
+        if tip_s[i, k] != 0.0:
+            slope += tip_s[i, k] * q[f0 + k]
+            sloped += tip_s[i, k] * qd[f0 + k]
+    rd0 = c * ux - s * wt
+    rd1 = s * ux + c * wt
+    for ia in range(na):
+        a = active[ia]
+        jo[0, a] += -rd1 * jt[a]
+        jo[1, a] += rd0 * jt[a]
+    gam0 += -thetad * thetad * rd0 + 2.0 * thetad * wtd * (-c)
+    gam1 += -thetad * thetad * rd1 + 2.0 * thetad * wtd * (-s)
+    if quadratic:
+        gam0 += 2.0 * thetad * uxd * (-s) + uxdd * c - rd1 * gth
+        gam1 += 2.0 * thetad * uxd * c + uxdd * s + rd0 * gth
+        # Joint i+1 turns with the tip tangent of the foreshortened link, (1 + u'(L), w'(L)) =
+        # (1 - s^2/2, s): angle phi(s) = atan2(s, 1 - s^2/2), so phi' = phi_s s', phi'' = phi_s s'' + phi_ss s'^2.
+        quartic = 1.0 + 0.25 * slope**4
+        # np.divide: a / b that cannot raise (quartic >= 1), so no reference counting (module docstring)
+        phi_s = np.divide(1.0 + 0.5 * slope * slope, quartic)
+        phi_ss = np.divide(slope * (1.0 - slope * slope - 0.25 * slope**4), quartic * quartic)
+    for k in range(me):
+        axial = quadratic and htq[k] != 0.0
+        if tip_w[i, k] != 0.0 or tip_s[i, k] != 0.0 or axial:
+            col = f0 + k
+            if tip_w[i, k] != 0.0:
+                jo[0, col] += rey0 * tip_w[i, k]
+                jo[1, col] += rey1 * tip_w[i, k]
+            if axial:
+                jo[0, col] -= c * htq[k]
+                jo[1, col] -= s * htq[k]
+            jt[col] = tip_s[i, k] * phi_s if quadratic else tip_s[i, k]
+            active[na] = col
+            na += 1
+    if quadratic:
+        theta += np.arctan2(slope, 1.0 - 0.5 * slope * slope)
+        thetad += phi_s * sloped
+        gth += phi_ss * sloped * sloped
+    else:
+        theta += slope
+        thetad += sloped
+    return theta, thetad, gam0, gam1, gth, na
+
+
 @compiled_kernel
 def compute_all_terms(q, qd, lengths, mass, first_moment, j0, sbar, sxb, mff, tip_w, tip_s, h_tip, h_mass,
                       h_moment, virtual_shape, virtual_h, quadratic, bending_weight, bending_slope, bending_curvature,
@@ -161,7 +350,9 @@ def compute_all_terms(q, qd, lengths, mass, first_moment, j0, sbar, sxb, mff, ti
     mq = scratch[0]  # M_ff q_f of the current link
     hq = scratch[1]  # quadratic geometry: Hm q_f (minus the axial row of dS/dq_f)
     row = scratch[2]  # its addition to the angle-elastic inertia row
-    hf = scratch[3]  # its addition to the elastic velocity-product forces (scratch[4:6]: the sums' own)
+    hf = scratch[3]  # its addition to the elastic velocity-product forces
+    bq = scratch[4]  # the sums' own
+    bqd = scratch[5]
     htq = scratch[6]  # H(L) q_f
     na = 0  # active[:na]: columns where jo or jt can be non-zero
     theta = 0.0
@@ -178,150 +369,35 @@ def compute_all_terms(q, qd, lengths, mass, first_moment, j0, sbar, sxb, mff, ti
         c = np.cos(theta)
         s = np.sin(theta)
         f0 = n + i * me
-        sy = 0.0
-        syd = 0.0
-        qmq = 0.0
-        qdmq = 0.0
-        for k in range(me):
-            sy += sbar[i, k] * q[f0 + k]
-            syd += sbar[i, k] * qd[f0 + k]
-            acc = 0.0
-            for l in range(me):
-                acc += mff[i, k, l] * q[f0 + l]
-            mq[k] = acc
-            qmq += q[f0 + k] * acc
-            qdmq += qd[f0 + k] * acc
-        sx = first_moment[i]
-        jth = j0[i] + qmq
+        sx, sy, syd, qdmq, jth = _link_body(i, f0, q, qd, first_moment, j0, sbar, mff, mq)
+        sxd = 0.0
+        sxdd = 0.0
+        hth = 0.0
         if quadratic:
             # Exact kinetic energy of the mass points p(x) = (x + u, w), u = -1/2 q^T H(x) q: what it adds to the
-            # linear terms (module docstring, "Quadratic geometry").
+            # linear terms (``flexarm.model`` docstring, "Quadratic geometry").
             sx_add, sxd, sxdd, j_add, hth = _foreshortening_terms(i, f0, q, qd, thetad, h_mass, h_moment,
-                                                                  virtual_shape, virtual_h, M, hq, row, hf,
-                                                                  scratch[4], scratch[5])
+                                                                  virtual_shape, virtual_h, M, hq, row, hf, bq, bqd)
             sx += sx_add
             jth += j_add
-        rs0 = c * sx - s * sy  # R S (world first moment)
-        rs1 = s * sx + c * sy
-        ers0 = -rs1  # E R S
-        ers1 = rs0
-        rey0 = -s  # R e_y
-        rey1 = c
-        m = mass[i]
-        # Body generalized forces M_i gamma_i + h_i (origin, angle, elastic) and gravity forces Q_i.
-        fo0 = m * gam0 - thetad * thetad * rs0 + 2.0 * thetad * syd * (-c)
-        fo1 = m * gam1 - thetad * thetad * rs1 + 2.0 * thetad * syd * (-s)
-        fth = ers0 * gam0 + ers1 * gam1 + 2.0 * thetad * qdmq
-        rey_gam = rey0 * gam0 + rey1 * gam1
-        qo0 = m * gravity[0]
-        qo1 = m * gravity[1]
-        qth = gravity[0] * ers0 + gravity[1] * ers1
-        rey_g = gravity[0] * rey0 + gravity[1] * rey1
-        rex_gam = 0.0
-        rex_g = 0.0
-        if quadratic:  # h_o += 2 theta' S_x' E R e_x + S_x'' R e_x, and M_i gamma_i of the angle's gth
-            fo0 += 2.0 * thetad * sxd * (-s) + sxdd * c + ers0 * gth
-            fo1 += 2.0 * thetad * sxd * c + sxdd * s + ers1 * gth
-            fth += hth + jth * gth
-            rex_gam = c * gam0 + s * gam1
-            rex_g = c * gravity[0] + s * gravity[1]
-        for ia in range(na):
-            a = active[ia]
-            ja0 = jo[0, a]
-            ja1 = jo[1, a]
-            jta = jt[a]
-            V[a] += ja0 * fo0 + ja1 * fo1 + jta * fth
-            G[a] -= ja0 * qo0 + ja1 * qo1 + jta * qth
-            for ib in range(na):
-                b = active[ib]
-                M[a, b] += (m * (ja0 * jo[0, b] + ja1 * jo[1, b]) + ers0 * (ja0 * jt[b] + jta * jo[0, b])
-                            + ers1 * (ja1 * jt[b] + jta * jo[1, b]) + jth * jta * jt[b])
-            proj = ja0 * rey0 + ja1 * rey1
-            for k in range(me):
-                cpl = proj * sbar[i, k] + jta * sxb[i, k]
-                M[a, f0 + k] += cpl
-                M[f0 + k, a] += cpl
-            if quadratic:  # the origin-elastic block dS/dq has the axial row -hq^T
-                projx = ja0 * c + ja1 * s
-                for k in range(me):
-                    cpl = jta * row[k] - projx * hq[k]
-                    M[a, f0 + k] += cpl
-                    M[f0 + k, a] += cpl
-        for k in range(me):
-            V[f0 + k] += sbar[i, k] * rey_gam - thetad * thetad * mq[k]
-            G[f0 + k] -= sbar[i, k] * rey_g
-            for l in range(me):
-                M[f0 + k, f0 + l] += mff[i, k, l]
-        if quadratic:  # includes the centrifugal stiffening theta'^2 sum m x H q; axial parts of M_of^T gamma, g
-            for k in range(me):
-                V[f0 + k] += hf[k] - hq[k] * rex_gam + (sxb[i, k] + row[k]) * gth
-                G[f0 + k] += hq[k] * rex_g
-            for b in range(bending_weight.shape[1]):  # d/dq of 1/2 int EI w''^2 w'^2
-                ws = 0.0
-                wc = 0.0
-                for k in range(me):
-                    ws += bending_slope[i, b, k] * q[f0 + k]
-                    wc += bending_curvature[i, b, k] * q[f0 + k]
-                e = bending_weight[i, b] * wc * ws
-                for k in range(me):
-                    G[f0 + k] += e * (ws * bending_curvature[i, b, k] + wc * bending_slope[i, b, k])
-        if i + 1 == n:
-            break
-        # Frame of link i+1: origin at the deformed tip, angle turned by the tip slope. Only the coordinates
-        # with a non-zero tip weight enter (the tip node's two for the nodal linear model).
-        wt = 0.0
-        wtd = 0.0
-        slope = 0.0
-        sloped = 0.0
-        for k in range(me):
-            if tip_w[i, k] != 0.0:
-                wt += tip_w[i, k] * q[f0 + k]
-                wtd += tip_w[i, k] * qd[f0 + k]
-            if tip_s[i, k] != 0.0:
-                slope += tip_s[i, k] * q[f0 + k]
-                sloped += tip_s[i, k] * qd[f0 + k]
-        ux = lengths[i]
-        if quadratic:  # foreshortened tip: x = L - 1/2 q^T H(L) q, rate uxd, velocity part of x'' uxdd
-            qhtq, qdhtq, qdhtqd = _forms(h_tip[i], q, qd, f0, htq, scratch[4])
-            uxd = -qdhtq
-            uxdd = -qdhtqd
-            ux -= 0.5 * qhtq
-        rd0 = c * ux - s * wt
-        rd1 = s * ux + c * wt
-        for ia in range(na):
-            a = active[ia]
-            jo[0, a] += -rd1 * jt[a]
-            jo[1, a] += rd0 * jt[a]
-        gam0 += -thetad * thetad * rd0 + 2.0 * thetad * wtd * (-c)
-        gam1 += -thetad * thetad * rd1 + 2.0 * thetad * wtd * (-s)
+        _scatter_link(i, f0, c, s, thetad, sx, sy, syd, qdmq, jth, sxd, sxdd, hth, gam0, gam1, gth, mass, sbar, sxb,
+                      mff, gravity, quadratic, mq, jo, jt, active, na, M, V, G)
         if quadratic:
-            gam0 += 2.0 * thetad * uxd * (-s) + uxdd * c - rd1 * gth
-            gam1 += 2.0 * thetad * uxd * c + uxdd * s + rd0 * gth
-            # Joint i+1 turns with the tip tangent of the foreshortened link, (1 + u'(L), w'(L)) =
-            # (1 - s^2/2, s): angle phi(s) = atan2(s, 1 - s^2/2), so phi' = phi_s s', phi'' = phi_s s'' + phi_ss s'^2.
-            quartic = 1.0 + 0.25 * slope**4
-            phi_s = (1.0 + 0.5 * slope * slope) / quartic
-            phi_ss = slope * (1.0 - slope * slope - 0.25 * slope**4) / (quartic * quartic)
-        for k in range(me):
-            axial = quadratic and htq[k] != 0.0
-            if tip_w[i, k] != 0.0 or tip_s[i, k] != 0.0 or axial:
-                col = f0 + k
-                if tip_w[i, k] != 0.0:
-                    jo[0, col] += rey0 * tip_w[i, k]
-                    jo[1, col] += rey1 * tip_w[i, k]
-                if axial:
-                    jo[0, col] -= c * htq[k]
-                    jo[1, col] -= s * htq[k]
-                jt[col] = tip_s[i, k] * phi_s if quadratic else tip_s[i, k]
-                active[na] = col
-                na += 1
-        if quadratic:
-            theta += np.arctan2(slope, 1.0 - 0.5 * slope * slope)
-            thetad += phi_s * sloped
-            gth += phi_ss * sloped * sloped
-        else:
-            theta += slope
-            thetad += sloped
+            _foreshortening_scatter(i, f0, c, s, gam0, gam1, gth, sxb, gravity, hq, row, hf, jo, jt, active, na, M,
+                                    V, G)
+            _bending_forces(i, f0, q, bending_weight, bending_slope, bending_curvature, G)
+        if i + 1 < n:  # not a break: one exit of the loop (module docstring)
+            ux = lengths[i]
+            uxd = 0.0
+            uxdd = 0.0
+            if quadratic:  # foreshortened tip: x = L - 1/2 q^T H(L) q, rate uxd, velocity part of x'' uxdd
+                qhtq, qdhtq, qdhtqd = _forms(h_tip[i], q, qd, f0, htq, bq)
+                uxd = -qdhtq
+                uxdd = -qdhtqd
+                ux -= 0.5 * qhtq
+            theta, thetad, gam0, gam1, gth, na = _next_frame(i, f0, q, qd, c, s, theta, thetad, gam0, gam1, gth, ux,
+                                                             uxd, uxdd, tip_w, tip_s, quadratic, htq, jo, jt, active,
+                                                             na)
     for i in range(n):  # geared motors: reflected rotor inertia on the relative joint rate (constant)
         M[i, i] += motor[i]
 
