@@ -257,6 +257,7 @@ class TipRobustController:
         self.before = np.zeros(n)  # dtau applied over the step before that (delayed measurement)
         self.measured_at = None  # time of the last measurement used
         self.joint_only = None  # decided by the first call
+        self._knot = (None, 0, 0.0)  # (t, knot, weight) of the last interpolation
 
     @property
     def parameters(self) -> np.ndarray:
@@ -267,9 +268,13 @@ class TipRobustController:
         return row[:self.model.n_links], row[-2:]
 
     def _at(self, name: str, t: float) -> np.ndarray:
-        times = self.design.times
-        k = int(np.clip(np.searchsorted(times, t) - 1, 0, times.size - 2))
-        w = float(np.clip((t - times[k]) / (times[k + 1] - times[k]), 0.0, 1.0))
+        """The design's ``name`` at time t, interpolated between the knots."""
+        if self._knot[0] != t:
+            times = self.design.times
+            k = min(max(int(np.searchsorted(times, t)) - 1, 0), times.size - 2)
+            w = min(max((t - times[k]) / (times[k + 1] - times[k]), 0.0), 1.0)
+            self._knot = (t, k, w)
+        _, k, w = self._knot
         values = getattr(self.design, name)
         return (1.0 - w) * values[k] + w * values[k + 1]
 

@@ -75,6 +75,14 @@ RUN_BY = {
         "tests/test_fmu_trajectories.py::test_a_selected_trajectory_is_tracked_through_the_fmus",
     "flexarm simulate --fmus dist/paths --set controller.trajectory_index=2":
         "tests/test_fmu_trajectories.py::test_a_selected_trajectory_is_tracked_through_the_fmus",
+    # docs/stage2.md, tip-robust variant
+    "flexarm simulate --engine inprocess --variant tip-robust --payload 5 --plot dist/plots":
+        "tests/test_tip_robust.py::test_payload_is_estimated_and_joint_only_runs_without_the_sensors",
+    "flexarm batch --engine inprocess --corners --spread 0.1 --variants robust adaptive tip-robust "
+    "--out dist/corners.csv": NotRun("the box corners of the three variants: 48 runs, about 5 min on 2 cores; "
+                                     "tests/test_tip_robust.py runs the tip-robust corner E x 0.9, rho x 1.1"),
+    "flexarm batch --engine inprocess --samples 200 --spread 0.1 --per-link --variants robust adaptive tip-robust "
+    "--out dist/mc.csv": NotRun("the Monte Carlo: 600 runs, about 35 min on 2 cores"),
     # docs/benchmarks.md
     "flexarm bench plant": BENCHMARK,
     "flexarm bench accuracy": BENCHMARK,
