@@ -43,26 +43,26 @@ def export_name(function) -> str:
     return f"{module.replace('.', '__')}__{function.__qualname__}"
 
 
+def _refusing(function, error: type, message: str):
+    """A stand-in for ``function`` that raises ``error(message)`` when called; ``{name}`` in the message is the
+    function's full name."""
+    text = message.format(name=f"{function.__module__}.{function.__qualname__}")
+
+    def refused(*args, **kwargs):
+        raise error(text)
+
+    refused.__name__, refused.__qualname__ = function.__name__, function.__qualname__
+    return refused
+
+
 def _not_compiled(function):
-    name = f"{function.__module__}.{function.__qualname__}"
-
-    def missing(*args, **kwargs):
-        raise ImportError(f"the kernel {name} is not in {__package__}.{AOT_MODULE}: this FMU's build compiled "
-                          "only the kernels its warm-up called, and without numba none can be compiled now")
-
-    missing.__name__, missing.__qualname__ = function.__name__, function.__qualname__
-    return missing
+    return _refusing(function, ImportError, f"the kernel {{name}} is not in {__package__}.{AOT_MODULE}: this FMU's "
+                     "build compiled only the kernels its warm-up called, and without numba none can be compiled now")
 
 
 def _inlined_only(function):
-    name = f"{function.__module__}.{function.__qualname__}"
-
-    def inlined(*args, **kwargs):
-        raise TypeError(f"{name} is a pass of compiled kernels: the ahead-of-time module compiled it into the "
-                        "kernels that call it and exports no function of its own")
-
-    inlined.__name__, inlined.__qualname__ = function.__name__, function.__qualname__
-    return inlined
+    return _refusing(function, TypeError, "{name} is a pass of compiled kernels: the ahead-of-time module compiled "
+                     "it into the kernels that call it and exports no function of its own")
 
 
 if _aot is None:
