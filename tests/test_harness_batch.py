@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness.batch import (monte_carlo_cases, payload_sweep, plot_summary, run_batch, run_case, variant_cases,
+from harness.batch import (box_corners, monte_carlo_cases, payload_sweep, plot_summary, run_batch, run_case, variant_cases,
                            write_table)
 
 METRICS = ("tip_error_max_m", "tip_error_rms_m", "joint_error_max_rad", "joint_error_rms_rad",
@@ -55,6 +55,29 @@ def test_monte_carlo_cases():
     assert cases == monte_carlo_cases(200, seed=3)
     assert all(0 <= c["payload_mass"] <= 5 for c in cases)
     assert all(abs(c["youngs_modulus"] / 206e9 - 1) <= 0.05 and abs(c["density"] / 8253 - 1) <= 0.05 for c in cases)
+
+
+def test_per_link_draws_and_box_corners():
+    from flexarm.params import PAPER_ARM
+
+    e0, rho0 = PAPER_ARM.youngs_modulus[0], PAPER_ARM.density[0]
+    cases = monte_carlo_cases(50, seed=4, spread=0.1, per_link=True)
+    e = np.array([c["youngs_modulus"] for c in cases]) / e0
+    rho = np.array([c["density"] for c in cases]) / rho0
+    assert e.shape == rho.shape == (50, PAPER_ARM.n_links)
+    assert np.all(np.abs(e - 1) <= 0.1) and np.all(np.abs(rho - 1) <= 0.1)
+    assert np.abs(e - 1).max() > 0.09  # the draws fill the box
+    assert len({tuple(row) for row in e}) == 50 and not np.allclose(e[:, 0], e[:, 1])  # each link its own
+    corners = box_corners(0.1)
+    assert sorted((c["payload_mass"], round(c["youngs_modulus"] / e0, 6), round(c["density"] / rho0, 6))
+                  for c in corners) == sorted((m, x, y) for m in (0.0, 5.0) for x in (0.9, 1.1) for y in (0.9, 1.1))
+
+
+def test_sensor_variants_run_in_process_only():
+    with pytest.raises(ValueError, match="variant tip-robust runs in process only"):
+        variant_cases(payload_sweep([0.0]), ["tip-robust"])
+    assert variant_cases(payload_sweep([0.0]), ["tip-robust"], engine="inprocess") == [
+        {"payload_mass": 0.0, "variant": "tip-robust"}]
 
 
 def test_cli_batch_on_an_existing_scheduler(fmu_pair, tmp_path, capsys):
