@@ -38,28 +38,27 @@ def step_closed_loop(plant, controller, t0: float, step: float, n_steps: int, co
     """Run the loop over t_k = t0 + k step, k = 0 .. n_steps.
 
     ``plant``: ``.measurement`` (with ``.q``, ``.dq``) and ``.step(tau, h)``; ``controller``:
-    ``.outputs(t, q, dq)`` (with ``.tau``). At each t_k, after the exchange, ``observe(k, t_k, plant, command)`` is called with the
+    ``.outputs(t, q, dq)`` (with ``.tau``), or, if it ``uses_sensors``, ``.outputs(t, q, dq, plant.readings)``
+    (the strain and tip-acceleration sample, delayed like the joints under Jacobi). At each t_k, after the exchange, ``observe(k, t_k, plant, command)`` is called with the
     controller's outputs ``command``; it may raise to end the run. Errors of ``plant.step`` propagate."""
     check_coupling(coupling)
     sensing = getattr(controller, "uses_sensors", False)  # a controller that takes the strain and tip signals
-    measured = plant.measurement
-    readings = plant.readings if sensing else None
+
+    def sample():
+        """What the controller is given of the plant's current state."""
+        return (plant.measurement, plant.readings) if sensing else (plant.measurement,)
+
+    measured = sample()
     for k in range(n_steps + 1):
         t = t0 + step * k
-        if sensing:
-            command = controller.outputs(t, measured.q, measured.dq, readings)
-        else:
-            command = controller.outputs(t, measured.q, measured.dq)
+        command = controller.outputs(t, measured[0].q, measured[0].dq, *measured[1:])
         if observe is not None:
             observe(k, t, plant, command)
         if k == n_steps:
             return
-        previous, previous_readings = plant.measurement, plant.readings if sensing else None
+        previous = sample()
         try:
             plant.step(command.tau, step)
         except Exception as exc:
             raise PlantStepError(k, t, command.tau) from exc
-        if coupling == "jacobi":
-            measured, readings = previous, previous_readings
-        else:
-            measured, readings = plant.measurement, plant.readings if sensing else None
+        measured = previous if coupling == "jacobi" else sample()

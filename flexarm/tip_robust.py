@@ -180,7 +180,7 @@ def tip_robust_design(model: Model, trajectory, settings: TipRobustSettings = Ti
                                np.full(n, max(sensors.strain_noise, MIN_STRAIN_NOISE)),
                                np.full(2, max(sensors.acceleration_noise, MIN_ACCELERATION_NOISE))]) ** 2
     std = settings.parameter_std(n)
-    out = {key: [] for key in TipRobustDesign._fields[2:11]}
+    out = {}  # per TipRobustDesign field: its value at each knot
     radius = 0.0
     for k in range(times.size):
         inv_m = np.linalg.inv(mass_matrix(model, q[k]))
@@ -222,8 +222,9 @@ def tip_robust_design(model: Model, trajectory, settings: TipRobustSettings = Ti
         process = np.zeros((2 * N, 2 * N))
         process[N:, N:] = settings.force_noise ** 2 * step * (inv_m @ inv_m.T)
         process += 1e-14 * np.eye(2 * N)
-        for key, value in zip(out, (a_d, b_d, -f_d @ forces[k], process, jac, gain, c_m, d_m, c_theta)):
-            out[key].append(value)
+        for key, value in (("A", a_d), ("B", b_d), ("G", -f_d @ forces[k]), ("process", process),
+                           ("tip_jacobian", jac), ("gain", gain), ("C", c_m), ("D", d_m), ("C_theta", c_theta)):
+            out.setdefault(key, []).append(value)
     stack = {key: np.array(value) for key, value in out.items()}
     return TipRobustDesign(times=times, step=float(step), **stack, measurement_variance=variance,
                            parameter_variance=std ** 2, drift_variance=(settings.parameter_drift * std) ** 2,
@@ -255,7 +256,7 @@ class TipRobustController:
         self.integral = np.zeros(2)
         self.previous = np.zeros(n)  # dtau applied since the last measurement
         self.before = np.zeros(n)  # dtau applied over the step before that (delayed measurement)
-        self.measured_at = None  # time of the last measurement used
+        self.started = False  # a measurement has been used
         self.joint_only = None  # decided by the first call
         self._knot = (None, 0, 0.0)  # (t, knot, weight) of the last interpolation
 
@@ -332,10 +333,10 @@ class TipRobustController:
         t_measured = t - delay * h
         m = self._measurement(t_measured, q, dq, readings)
         applied = self.before if delay else self.previous  # held up to the measurement
-        if self.measured_at is not None:
+        if self.started:
             self._predict(t_measured - h, applied)
         self._correct(t_measured, applied, m)
-        self.measured_at = t_measured
+        self.started = True
         N = self.model.n_dof
         current = self.estimate[:2 * N]
         if delay:

@@ -201,6 +201,13 @@ def payload_sweep(payloads, **common) -> list[dict]:
     return [{"payload_mass": float(m), **common} for m in payloads]
 
 
+def _nominal_material(nominal) -> dict:
+    """{"youngs_modulus", "density"}: ``nominal``'s, else those of ``flexarm.params.PAPER_ARM`` (Table 1)."""
+    from flexarm.params import PAPER_ARM
+
+    return {"youngs_modulus": PAPER_ARM.youngs_modulus[0], "density": PAPER_ARM.density[0], **(nominal or {})}
+
+
 def monte_carlo_cases(n: int, seed: int = 0, spread: float = 0.05, payload_range=(0.0, 5.0), nominal=None,
                       per_link: bool = False, **common) -> list[dict]:
     """``n`` cases: Young's modulus and density uniform within +-``spread`` of ``nominal`` (default those of
@@ -208,7 +215,7 @@ def monte_carlo_cases(n: int, seed: int = 0, spread: float = 0.05, payload_range
     ``per_link``: each link draws its own E and rho (lists, one value per link; the in-process engine only)."""
     from flexarm.params import PAPER_ARM
 
-    nominal = {"youngs_modulus": PAPER_ARM.youngs_modulus[0], "density": PAPER_ARM.density[0], **(nominal or {})}
+    nominal = _nominal_material(nominal)
     rng = np.random.default_rng(seed)
     lo, hi = payload_range
     links = PAPER_ARM.n_links
@@ -225,9 +232,7 @@ def monte_carlo_cases(n: int, seed: int = 0, spread: float = 0.05, payload_range
 def box_corners(spread: float = 0.05, payload_range=(0.0, 5.0), nominal=None, **common) -> list[dict]:
     """The 8 corners of the uncertainty box of ``monte_carlo_cases``: payload at either end of
     ``payload_range`` x Young's modulus and density (all links alike) at 1 -+ ``spread`` of ``nominal``."""
-    from flexarm.params import PAPER_ARM
-
-    nominal = {"youngs_modulus": PAPER_ARM.youngs_modulus[0], "density": PAPER_ARM.density[0], **(nominal or {})}
+    nominal = _nominal_material(nominal)
     return [{"payload_mass": float(m), "youngs_modulus": float(nominal["youngs_modulus"] * e),
              "density": float(nominal["density"] * r), **common}
             for m in payload_range for e in (1 - spread, 1 + spread) for r in (1 - spread, 1 + spread)]

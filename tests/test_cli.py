@@ -169,6 +169,9 @@ def test_the_help_states_the_library_defaults():
     assert options.DEFAULT_DURATION_S == DEFAULT_DURATION
     assert (options.DEFAULT_CENTRE_M, options.DEFAULT_DIAMETER_M) == (circle.centre, circle.diameter)
     assert fmus.DEFAULT_PLANT_GEOMETRY == PLANT_GEOMETRY and runs.VARIANTS == VARIANTS
+    from harness.batch import IN_PROCESS_VARIANTS, VARIANT_PARAMETERS
+
+    assert runs.BATCH_VARIANTS == (*VARIANT_PARAMETERS, *IN_PROCESS_VARIANTS)
 
 
 def test_simulate_runs_the_fmus_it_is_given_and_names_files_by_variant(built_fmus, tmp_path, monkeypatch, capsys):
