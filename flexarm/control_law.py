@@ -198,6 +198,19 @@ def _eq8_sampled(packed, t_start, step, t, lead, q_r, qd_r, kp, kv, feedforward,
 
 
 @compiled_kernel
+def eq8_output_vector(packed, t_start, step, t, lead, q_r, qd_r, kp, kv, feedforward, feedback, predict_state,
+                       reference_state, out, *kernel):
+    """``_eq8_sampled``'s torque and the references at t written end to end into ``out``: [tau, q_rd, tip_desired]
+    (``flexarm.controller.ArmController.output_vector``)."""
+    tau, _, _, _, _, now = _eq8_sampled(packed, t_start, step, t, lead, q_r, qd_r, kp, kv, feedforward, feedback,
+                                        predict_state, reference_state, *kernel)
+    n = tau.shape[0]
+    out[:n] = tau
+    out[n:2 * n] = now[:n]
+    out[2 * n:2 * n + 2] = now[now.shape[0] - 2:]
+
+
+@compiled_kernel
 def eq8_rows(now, ahead, lead, q_r, qd_r, kp, kv, feedforward, feedback, predict_state, reference_state, *kernel):
     """Eq. 8 from the trajectory rows at t (``now``) and t + lead (``ahead``, packed in TrajectorySample order):
     what ``_eq8_sampled`` does once it has read them; ``flexarm.payload`` gives it rows of a payload family."""

@@ -7,11 +7,12 @@ gains and switches, and the feedforward lead (``flexarm.control_law``).
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 
-from .control_law import ControllerSettings, control_terms
+from .control_law import ControllerSettings, eq8_output_vector, _gain_vectors, control_terms
 from .interpolation import interpolator
 from .model import Model
 
@@ -43,6 +44,10 @@ class ArmController:
                              f"(n_elements = {nominal_model.params.n_elements})")
         self.settings = settings
         self.lead = settings.lead() if lead is None else float(lead)
+        # output_vector's constant arguments of the compiled law (the settings are frozen)
+        self._trajectory_arguments = (self.reference.packed, self.reference.t_start, self.reference.step)
+        self._law_arguments = (*_gain_vectors(settings.Kp, settings.Kv, n), settings.feedforward, settings.feedback,
+                               settings.predict_state, settings.feedforward_state == "reference")
 
     def references(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """(q_ref, tip_ref) at time t (s)."""
@@ -53,3 +58,18 @@ class ArmController:
         """Eq. 8 at time t for the measured joint angles q and rates dq, and the references at t."""
         terms = control_terms(self.model, self.reference, self.settings, t, q, dq, lead=self.lead)
         return ControllerOutputs(terms.tau, terms.reference[:self.model.n_links], terms.reference[-2:])
+
+    def output_vector(self, t: float, q: np.ndarray, dq: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """The fields of ``outputs`` end to end (tau, q_ref, tip_ref: 2 n + 2 values) written into ``out`` and
+        returned, in one compiled call: the same numbers as ``outputs``, without its arrays. q, dq, out: float64
+        arrays (what the controller FMU serves from its input and output blocks)."""
+        n = self.model.n_links
+        if not (q.shape == dq.shape == (n,) and out.shape == (2 * n + 2,)
+                and q.dtype == dq.dtype == out.dtype == np.float64):
+            raise ValueError(f"q, dq must be {n} and out {2 * n + 2} float64 values, got {q.shape} {q.dtype}, "
+                             f"{dq.shape} {dq.dtype} and {out.shape} {out.dtype}")
+        if not math.isfinite(t):
+            raise ValueError(f"t = {t!r} s must be finite")
+        eq8_output_vector(*self._trajectory_arguments, float(t), self.lead, q, dq, *self._law_arguments, out,
+                          *self.model.kernel)
+        return out

@@ -452,11 +452,11 @@ def _frames(q, lengths, tip_w, tip_s, h_tip, quadratic, origins, angles):
         origins[k, n, 1] = oy
 
 
-@compiled_kernel
+@compiled_pass
 def _plant_outputs(q, qd, gamma, tip_w_map, out):
     """What the plant reports at (q, qd) but the tip, in one pass, into ``out`` (4 n + 2): the joint angles and
     rates, the modified joint angles y = q_r + Gamma q_f (Eq. 1) and the tip deflections; the tip's two slots
-    (2 n, 2 n + 1) are left to ``_frames``."""
+    (2 n, 2 n + 1) are left to ``_frames`` (``plant_output_vector``)."""
     n, m = gamma.shape
     for i in range(n):
         out[i] = q[i]
@@ -468,3 +468,15 @@ def _plant_outputs(q, qd, gamma, tip_w_map, out):
             w += tip_w_map[i, j] * q[n + j]
         out[2 * n + 2 + i] = y
         out[3 * n + 2 + i] = w
+
+
+@compiled_kernel
+def plant_output_vector(q, qd, gamma, tip_w_map, lengths, tip_w, tip_s, h_tip, quadratic, out):
+    """Everything the plant reports at (q, qd) into ``out`` (4 n + 2): ``_plant_outputs`` and the exact tip of
+    ``_frames`` (the very computation ``flexarm.model.tip_position`` makes, so equal to the last bit)."""
+    n = lengths.shape[0]
+    _plant_outputs(q, qd, gamma, tip_w_map, out)
+    origins, angles = np.empty((1, n + 1, 2)), np.empty((1, n))
+    _frames(q.reshape(1, q.shape[0]), lengths, tip_w, tip_s, h_tip, quadratic, origins, angles)
+    out[2 * n] = origins[0, n, 0]
+    out[2 * n + 1] = origins[0, n, 1]

@@ -216,6 +216,18 @@ class PayloadController:
         n = self.family.n_joints
         return PayloadControllerOutputs(tau, now[:n], now[-2:], estimate)
 
+    def output_vector(self, t: float, q: np.ndarray, dq: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """The fields of ``outputs`` end to end (tau, q_ref, tip_ref, payload_estimate: 2 n + 3 values) written into
+        ``out`` and returned; without estimation one compiled call (``ArmController.output_vector``)."""
+        if not self.estimation:
+            self._known.output_vector(t, q, dq, out[:-1])
+        else:
+            n = self.family.n_joints
+            tau, q_ref, tip_ref, _ = self.outputs(t, q, dq)
+            out[:n], out[n:2 * n], out[2 * n:2 * n + 2] = tau, q_ref, tip_ref
+        out[-1] = self.estimate
+        return out
+
     def _advance(self, h: float, dq) -> None:
         """One recursive least-squares step: the joint rows of the dynamics over the last interval h, where
         the torque tau was held and the joint rates went from the last evaluation's to ``dq``."""

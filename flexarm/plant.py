@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .integrator import IntegratorSettings, PlantState, advance, initial_state
-from .kernels import _frames, _plant_outputs
+from .kernels import plant_output_vector
 from .model import Model
 
 __all__ = ["JointState", "PlantOutputs", "ArmPlant"]
@@ -84,16 +84,13 @@ class ArmPlant:
 
     @property
     def output_vector(self) -> np.ndarray:
-        """The fields of ``outputs`` end to end (4 n + 2 values, two compiled calls; read-only). The tip is
-        ``_frames``' own, called alone, so that it is ``flexarm.model.tip_position``'s to the last bit."""
+        """The fields of ``outputs`` end to end (4 n + 2 values, one compiled call; read-only)."""
         if self._output_vector is None:
-            model, n = self.model, self.model.n_links
-            flat = np.empty(4 * n + 2)
-            _plant_outputs(self.state.q, self.state.qd, model.gamma, model.tip_deflection_map, flat)
-            origins, angles = np.empty((1, n + 1, 2)), np.empty((1, n))
-            _frames(self.state.q.reshape(1, -1), model.lengths, model.tip_deflection, model.tip_slope,
-                    model.foreshortening_tip, model.kernel.quadratic, origins, angles)
-            flat[2 * n:2 * n + 2] = origins[0, n]
+            model = self.model
+            flat = np.empty(4 * model.n_links + 2)
+            plant_output_vector(self.state.q, self.state.qd, model.gamma, model.tip_deflection_map, model.lengths,
+                                model.tip_deflection, model.tip_slope, model.foreshortening_tip,
+                                model.kernel.quadratic, flat)
             flat.flags.writeable = False
             self._output_vector = flat
         return self._output_vector

@@ -197,8 +197,8 @@ class RobustController(glue.FlexarmSlave):
         t = self._trajectory_time()
         joints = self._inputs[:2 * self.n_links].tolist()
         if math.isfinite(sum(joints)) or all(map(math.isfinite, joints)):  # the sum first: one test when all are
-            try:
-                return self.pack(self._controller.outputs(t, *self._joint_state(t)))
+            try:  # into the fast-exchange block, served from there without a copy
+                return self._controller.output_vector(t, *self._joint_state(t), self._fx.outputs)
             except Exception as exc:
                 self._error_once(f"tau at t = {self._time:.6g} s failed: {type(exc).__name__}: {exc}")
         else:

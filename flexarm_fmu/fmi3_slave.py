@@ -23,6 +23,7 @@ from .runtime import load_slave
 # pythonfmu3 0.3.4 drops fmi3EnterInitializationMode's startTime; the shim (shim/fmu_shim3.c) hands it over just
 # before, as fmi3SetFloat64 of this value reference, which no variable has and which it refuses from a host
 START_TIME_VR = 2**31 - 1
+_STEP_DONE = Fmi3StepResult()  # a completed doStep's result (immutable: one for every step)
 _TYPES = {"Real": fmi3_variables.Float64, "Integer": fmi3_variables.Int32, "Boolean": fmi3_variables.Boolean,
           "String": fmi3_variables.String}
 
@@ -118,7 +119,7 @@ def adapter(resources: str, config: dict) -> type:
             ok = self.slave.do_step(current_time, step_size)
             if ok:
                 self.time = float(current_time) + float(step_size)
-                return Fmi3StepResult()
+                return _STEP_DONE
             return Fmi3StepResult(status=max(self._worst, Fmi3Status.discard))
 
         def terminate(self):

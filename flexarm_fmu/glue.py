@@ -207,6 +207,8 @@ def check_step(current_time, step_size) -> str | None:
 
 
 def is_finite_number(value) -> bool:
+    if type(value) is float:  # what pythonfmu passes: one test
+        return math.isfinite(value)
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 

@@ -154,9 +154,9 @@ class FlexArmPlant(glue.FlexarmSlave):
             return self.rep.error("doStep refused: invalid parameter(s): " + "; ".join(self._rejected.values()))
         if self._plant is None:
             return self.rep.error(f"doStep refused: {self._init_error or 'the plant is not initialised'}")
-        tau = self._tau.copy()
+        tau = self._tau  # advance copies it
         try:
-            self._plant.step(tau, float(step_size))
+            self._plant.step(tau, step_size)
         except ValueError as exc:  # advance refuses a non-finite tau (the step was checked before)
             return self.rep.error(f"doStep at t = {current_time:.6g} s refused: input {exc}")
         except IntegratorError as exc:

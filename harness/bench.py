@@ -6,8 +6,9 @@
   Gauss-Seidel, 1 ms, the DefaultExperiment window);
 * ``physics``: what the plant FMU computes per step, without FMI: ``flexarm.plant.ArmPlant.step`` (the
   component the plant FMU wraps: ``advance`` plus the outputs) with the torques that FMU run applied;
-* ``control``: what the controller FMU computes per step, without FMI: ``flexarm.controller.ArmController``
-  (Eq. 8 and the references) at the measured states of that run;
+* ``control``: what the controller FMU computes per step, without FMI: ``flexarm.controller.ArmController``'s
+  ``output_vector`` (Eq. 8 and the references; the FMU's ``PayloadController`` calls it at the nominal payload)
+  at the measured states of that run;
 * ``in_process``: ``flexarm.simulate.simulate_closed_loop`` over the same window on the plant FMU's model
   (the same components stepped by ``flexarm.loop.step_closed_loop``, no FMI at all).
 
@@ -65,9 +66,11 @@ def _physics(model, q0, taus) -> float:
 
 
 def _control(controller, times, qs, qds) -> float:
+    out = np.empty(2 * controller.model.n_links + 2)
+    qs, qds = np.ascontiguousarray(qs, float), np.ascontiguousarray(qds, float)
     wall = time.perf_counter()
-    for t, q, qd in zip(times, qs, qds):
-        controller.outputs(t, q, qd)
+    for t, q, qd in zip(times.tolist(), qs, qds):
+        controller.output_vector(t, q, qd, out)  # what the controller FMU computes into its output block
     return time.perf_counter() - wall
 
 

@@ -35,10 +35,12 @@ import numpy as np
 from numpy.lib.recfunctions import unstructured_to_structured
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave, fmi2Real, fmi2True, fmi2ValueReference, fmi2Warning
-from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64
+from fmpy.fmi2 import FMU2Slave, fmi2ValueReference
+from fmpy.fmi3 import FMU3Slave
 
 from flexarm.loop import check_coupling
+
+from . import stepping
 
 
 class _Log:
@@ -291,69 +293,8 @@ class _FmiCallFailed(Exception):
         self.function = function
 
 
-def _consecutive(indices: list[int]) -> bool:
-    return indices == list(range(indices[0], indices[0] + len(indices)))
-
-
-class _Reader:
-    """One fmi2GetReal per step for a component: the union of its connected and recorded outputs, into a
-    preallocated buffer (``values`` views it), through the raw ctypes function fmpy loaded (fmpy's wrapper
-    adds microseconds per call, which is most of a step of these FMUs)."""
-
-    def __init__(self, instance: _Instance, vrs: list[int]):
-        self.instance = instance
-        self.n = len(vrs)
-        self.vrs = (fmi2ValueReference * self.n)(*vrs)
-        self.buffer = (fmi2Real * self.n)()
-        self.values = np.ctypeslib.as_array(self.buffer)
-        if instance.fmi3:
-            get_float64 = instance.slave.dll.fmi3GetFloat64
-            self.get_real = lambda component, vrs, n, buffer: get_float64(component, vrs, n, buffer, n)
-        else:
-            self.get_real = instance.slave.dll.fmi2GetReal
-
-    def read(self):
-        status = self.get_real(self.instance.slave.component, self.vrs, self.n, self.buffer)
-        if status > fmi2Warning:
-            raise _FmiCallFailed(self.instance.name, "fmi2GetReal", status)
-
-
-class _Writer:
-    """One fmi2SetReal per step and (source, target) pair: source values ``picks`` -> target inputs. When the
-    picks are consecutive the buffer is that stretch of the reader's buffer itself (no copy)."""
-
-    def __init__(self, reader: _Reader, picks: list[int], target: _Instance, vrs: list[int]):
-        self.reader = reader
-        self.target = target
-        self.n = len(vrs)
-        self.vrs = (fmi2ValueReference * self.n)(*vrs)
-        if _consecutive(picks):
-            self.picks = None
-            self.buffer = (fmi2Real * self.n).from_buffer(reader.buffer, picks[0] * ctypes.sizeof(fmi2Real))
-        else:
-            self.picks = np.array(picks)
-            self.buffer = (fmi2Real * self.n)()
-            self.values = np.ctypeslib.as_array(self.buffer)
-        if target.fmi3:
-            set_float64 = target.slave.dll.fmi3SetFloat64
-            self.set_real = lambda component, vrs, n, buffer: set_float64(component, vrs, n, buffer, n)
-        else:
-            self.set_real = target.slave.dll.fmi2SetReal
-
-    def write(self):
-        if self.picks is not None:
-            self.values[:] = self.reader.values[self.picks]
-        status = self.set_real(self.target.slave.component, self.vrs, self.n, self.buffer)
-        if status > fmi2Warning:
-            raise _FmiCallFailed(self.target.name, "fmi2SetReal", status)
-
-
-def _fmi3_do_step(slave):
-    """fmi3DoStep called like fmi2DoStep(component, t, h, noSetFMUStatePriorToCurrentPoint)."""
-    do_step = slave.dll.fmi3DoStep
-    outputs = [byref(fmi3Boolean()) for _ in range(3)] + [byref(fmi3Float64())]  # made once: a step's calls reuse them
-    no_set_prior = fmi3Boolean(True)
-    return lambda component, t, h, no_set: do_step(component, t, h, no_set_prior, *outputs)
+def _address(function) -> int:
+    return ctypes.cast(function, ctypes.c_void_p).value
 
 
 # Wall-clock limit of a co-simulation, so that an FMU whose physics crawls ends the run instead of hanging it:
@@ -364,6 +305,7 @@ WALL_LIMIT_S = 30.0
 WALL_LIMIT_PER_STEP_S = 10e-3
 STEP_COST_FACTOR = 50.0
 _MEASURED_STEPS = (100, 300)
+CHUNK_STEPS = 100  # communication points per compiled run between the wall-clock and progress checks
 
 
 def simulate_system(components: list[Component], connections, step: float = 1e-3, start_time=None,
@@ -404,88 +346,104 @@ def simulate_system(components: list[Component], connections, step: float = 1e-3
         for name in list(record) + [c[0] for c in connections] + [c[2] for c in connections]:
             if name not in instances:
                 raise ValueError(f"no component named {name!r}")
-        # per component: the outputs it reads each step (connected first, then recorded) ...
+        # per component: the outputs it reads each step (connected first, then recorded), into its stretch of
+        # the loop's value array; then one set per (source, target) pair, gathering its values from there
         reads = {inst.name: [] for inst in order}
         for source, output, _, _ in connections:
             if output not in reads[source]:
                 reads[source].append(output)
         for source, names in record.items():
             reads[source] += [v for v in names if v not in reads[source]]
-        readers = {inst.name: _Reader(inst, [inst.vr(v) for v in reads[inst.name]]) for inst in order
-                   if reads[inst.name]}
-        # ... and one writer per (source, target) pair
+        offsets, n_values = {}, 0
+        for inst in order:
+            offsets[inst.name], n_values = n_values, n_values + len(reads[inst.name])
         pairs = {}
         for source, output, target, input_ in connections:
             picks, vrs = pairs.setdefault((source, target), ([], []))
-            picks.append(reads[source].index(output))
+            picks.append(offsets[source] + reads[source].index(output))
             vrs.append(instances[target].vr(input_))
-        writers = {inst.name: [] for inst in order}
-        for (source, target), (picks, vrs) in pairs.items():
-            writers[source].append(_Writer(readers[source], picks, instances[target], vrs))
-        columns = [(c, reads[c].index(v), f"{c}.{v}") for c, names in record.items() for v in names]
-        recorders = []  # (reader values, which of them, row columns); slices when they are consecutive
-        for name in record:
-            picks = [j for c, j, _ in columns if c == name]
-            cols = [k for k, (c, _, _) in enumerate(columns, 1) if c == name]
-            if not picks:
-                continue
-            recorders.append((readers[name].values,
-                              slice(picks[0], picks[-1] + 1) if _consecutive(picks) else np.array(picks),
-                              slice(cols[0], cols[-1] + 1) if _consecutive(cols) else np.array(cols)))
-        rows = np.empty((n_steps + 1, len(columns) + 1))
+        keep = []  # the ctypes arrays the plan points into
+        gets, sets = {}, {inst.name: [] for inst in order}
 
-        # the exchange as a flat list of calls
+        def vr_array(vrs):
+            keep.append((fmi2ValueReference * len(vrs))(*vrs))
+            return ctypes.addressof(keep[-1])
+
+        for inst in order:  # (call, component, FMI function) of the plan
+            if reads[inst.name]:
+                function = inst.slave.dll.fmi3GetFloat64 if inst.fmi3 else inst.slave.dll.fmi2GetReal
+                gets[inst.name] = (stepping.Call(stepping.GET_FLOAT64 if inst.fmi3 else stepping.GET_REAL,
+                                                 _address(function), inst.slave.component,
+                                                 vr_array([inst.vr(v) for v in reads[inst.name]]),
+                                                 len(reads[inst.name]), offsets[inst.name]),
+                                   inst.name, "fmi3GetFloat64" if inst.fmi3 else "fmi2GetReal")
+        for (source, target), (picks, vrs) in pairs.items():
+            inst = instances[target]
+            function = inst.slave.dll.fmi3SetFloat64 if inst.fmi3 else inst.slave.dll.fmi2SetReal
+            consecutive = picks == list(range(picks[0], picks[0] + len(picks)))
+            offset = picks[0] if consecutive else n_values  # a gathering set has values of its own
+            n_values += 0 if consecutive else len(picks)
+            sets[source].append((stepping.Call(stepping.SET_FLOAT64 if inst.fmi3 else stepping.SET_REAL,
+                                               _address(function), inst.slave.component, vr_array(vrs), len(vrs),
+                                               offset, None if consecutive else np.array(picks)),
+                                 target, "fmi3SetFloat64" if inst.fmi3 else "fmi2SetReal"))
         seidel = []  # each component's outputs reach their targets before the next one is read
         for inst in order:
-            if inst.name in readers:
-                seidel += [readers[inst.name].read] + [writer.write for writer in writers[inst.name]]
-        jacobi = ([reader.read for reader in readers.values()]  # every output read before any input is set
-                  + [writer.write for inst in order for writer in writers[inst.name]])
-        exchange = jacobi if coupling == "jacobi" else seidel
+            if inst.name in gets:
+                seidel += [gets[inst.name]] + sets[inst.name]
+        jacobi = list(gets.values()) + [entry for inst in order for entry in sets[inst.name]]  # every output read first
+        steps = [(stepping.Call(stepping.DO_STEP_FMI3 if inst.fmi3 else stepping.DO_STEP,
+                                _address(inst.slave.dll.fmi3DoStep if inst.fmi3 else inst.slave.dll.fmi2DoStep),
+                                inst.slave.component), inst.name, "fmi3DoStep" if inst.fmi3 else "fmi2DoStep")
+                 for inst in order]
+        plan = (jacobi if coupling == "jacobi" else seidel) + steps
+        position = {id(entry): i for i, entry in enumerate(plan)}
+        columns = [(c, offsets[c] + reads[c].index(v), f"{c}.{v}") for c, names in record.items() for v in names]
+        loop = stepping.StepLoop([call for call, _, _ in plan], n_values, [j for _, j, _ in columns], n_steps,
+                                 start_time, step)
         message, completed, kept = "completed", True, n_steps + 1
+        # consistent initial inputs (initialization mode), whatever the coupling
+        failed, status = loop.exchange([position[id(entry)] for entry in seidel])
         try:
-            for call in seidel:  # consistent initial inputs (initialization mode), whatever the coupling
-                call()
+            if failed >= 0:
+                raise _FmiCallFailed(plan[failed][1], plan[failed][2], status)
             for instance in order:
                 instance.slave.exitInitializationMode()
         except (_FmiCallFailed, FMICallException) as exc:
             raise ValueError(f"initialisation failed: {exc}") from exc
-        do_steps = [(inst, _fmi3_do_step(inst.slave) if inst.fmi3 else inst.slave.dll.fmi2DoStep, inst.slave.component)
-                    for inst in order]
+        loop.compile()
         wall = _time.perf_counter()
         deadline = wall + (WALL_LIMIT_S + WALL_LIMIT_PER_STEP_S * n_steps if max_wall_s is None else max_wall_s)
         k = 0
-        try:
-            for k in range(n_steps + 1):
-                t = start_time + k * step
-                for call in exchange:
-                    call()
-                rows[k, 0] = t
-                for values, picks, cols in recorders:
-                    rows[k, cols] = values[picks]
-                if k == n_steps:
-                    break
-                for inst, do_step, component in do_steps:
-                    status = do_step(component, t, step, fmi2True)
-                    if status > fmi2Warning:
-                        raise _FmiCallFailed(inst.name, "fmi2DoStep", status)
-                if k % 100 == 0:
-                    if progress is not None and k % 1000 == 0:
-                        progress(t)
-                    now = _time.perf_counter()
-                    if max_wall_s is None and k == _MEASURED_STEPS[0]:
-                        measured_from = now
-                    elif max_wall_s is None and k == _MEASURED_STEPS[1]:
-                        per_step = max(WALL_LIMIT_PER_STEP_S, STEP_COST_FACTOR * (now - measured_from) /
-                                       (_MEASURED_STEPS[1] - _MEASURED_STEPS[0]))
-                        deadline = max(deadline, now + WALL_LIMIT_S + per_step * (n_steps - k))
-                    if now > deadline:
-                        completed, message, kept = False, (f"wall-clock limit of {deadline - wall:.3g} s exceeded at "
-                                                           f"t = {t:.6g} s (step {k} of {n_steps})"), k + 1
-                        break
-        except _FmiCallFailed as exc:
-            completed, message = False, f"{exc} at t = {start_time + k * step:.6g} s"
-            kept = k + 1 if exc.function == "fmi2DoStep" else k  # a failed exchange leaves row k incomplete
+        if progress is not None:
+            progress(start_time)
+        while True:  # chunks of CHUNK_STEPS communication points, the checks between them
+            k_last = min(k + CHUNK_STEPS - 1, n_steps)
+            k, failed, status = loop.run(k, k_last)
+            if failed >= 0:
+                call, name, function = plan[failed]
+                completed = False
+                message = f"{_FmiCallFailed(name, function, status)} at t = {start_time + k * step:.6g} s"
+                # a failed step leaves row k recorded, a failed exchange leaves it incomplete
+                kept = k + 1 if call.kind in (stepping.DO_STEP, stepping.DO_STEP_FMI3) else k
+                break
+            if k == n_steps:
+                break
+            k += 1
+            if progress is not None and k % 1000 == 0:
+                progress(start_time + k * step)
+            now = _time.perf_counter()
+            if max_wall_s is None and k == _MEASURED_STEPS[0]:
+                measured_from = now
+            elif max_wall_s is None and k == _MEASURED_STEPS[1]:
+                per_step = max(WALL_LIMIT_PER_STEP_S, STEP_COST_FACTOR * (now - measured_from) /
+                               (_MEASURED_STEPS[1] - _MEASURED_STEPS[0]))
+                deadline = max(deadline, now + WALL_LIMIT_S + per_step * (n_steps - k))
+            if now > deadline:
+                completed, message, kept = False, (f"wall-clock limit of {deadline - wall:.3g} s exceeded at "
+                                                   f"t = {start_time + k * step:.6g} s (step {k} of {n_steps})"), k
+                break
+        rows = loop.rows
         wall = _time.perf_counter() - wall
         healthy = completed
     finally:

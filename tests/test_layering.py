@@ -19,9 +19,11 @@ PACKAGES = {name: Path(module.__file__).parent for name, module in
 ALLOWED = {
     "flexarm": {"numpy", "scipy", "numba", "matplotlib"},
     "flexarm_fmu": {"numpy", "pythonfmu", "pythonfmu3", "flexarm"},
-    # numba: the build compiles the portable FMUs' kernels ahead of time with numba.pycc
-    "harness": {"numpy", "numba", "fmpy", "pythonfmu", "dask", "distributed", "tqdm", "matplotlib", "pyarrow",
-                "libcosimpy", "ecospy", "exudyn", "fmu_manipulation_toolbox", "pythonfmu3", "flexarm", "flexarm_fmu"},
+    # numba: the build compiles the portable FMUs' kernels ahead of time with numba.pycc; numba and llvmlite: the
+    # master's step loop is compiled (harness.stepping)
+    "harness": {"numpy", "numba", "llvmlite", "fmpy", "pythonfmu", "dask", "distributed", "tqdm", "matplotlib",
+                "pyarrow", "libcosimpy", "ecospy", "exudyn", "fmu_manipulation_toolbox", "pythonfmu3", "flexarm",
+                "flexarm_fmu"},
 }
 # calls that run a file's code without naming a module
 LOADS_BY_PATH = {"spec_from_file_location", "SourceFileLoader", "run_path", "exec_module"}
