@@ -45,6 +45,8 @@ class ArmPlant:
         self.model = model
         self.settings = settings or IntegratorSettings()
         self.sensors = sensors  # flexarm.sensors.NoisySensors, or None: the joint encoders only
+        self._output_arguments = (model.gamma, model.tip_deflection_map, model.lengths, model.tip_deflection,
+                                  model.tip_slope, model.foreshortening_tip, model.kernel.quadratic)
         self.restore(initial_state(model, q0, time=time))
 
     def restore(self, state: PlantState) -> None:
@@ -84,13 +86,17 @@ class ArmPlant:
 
     @property
     def output_vector(self) -> np.ndarray:
-        """The fields of ``outputs`` end to end (4 n + 2 values, one compiled call; read-only)."""
+        """The fields of ``outputs`` end to end (4 n + 2 values, ``write_outputs``; read-only)."""
         if self._output_vector is None:
-            model = self.model
-            flat = np.empty(4 * model.n_links + 2)
-            plant_output_vector(self.state.q, self.state.qd, model.gamma, model.tip_deflection_map, model.lengths,
-                                model.tip_deflection, model.tip_slope, model.foreshortening_tip,
-                                model.kernel.quadratic, flat)
+            flat = self.write_outputs(np.empty(4 * self.model.n_links + 2))
             flat.flags.writeable = False
             self._output_vector = flat
         return self._output_vector
+
+    def write_outputs(self, out: np.ndarray) -> np.ndarray:
+        """The fields of ``outputs`` end to end written into ``out`` (4 n + 2 float64 values) and returned, in one
+        compiled call: what the plant FMU serves from its output block."""
+        if out.shape != (4 * self.model.n_links + 2,) or out.dtype != np.float64:
+            raise ValueError(f"out must be {4 * self.model.n_links + 2} float64 values, got {out.shape} {out.dtype}")
+        plant_output_vector(self.state.q, self.state.qd, *self._output_arguments, out)
+        return out

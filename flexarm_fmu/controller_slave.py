@@ -143,6 +143,11 @@ class RobustController(glue.FlexarmSlave):
         if self._tau_read is None and not self._tau_vrs.isdisjoint(vrs):
             self._tau_read = self._output_array()[:self.n_links].copy()
 
+    def _step_servable(self):
+        # the torque held over the step was read and the law is set up: a doStep only advances the clock (_step)
+        return (self._tau_read is not None and not self._rejected and self._reference is not None
+                and self._controller is not None)
+
     def _published_outputs(self):
         # a read after tau was first read changes nothing (module docstring): the shim may serve it
         return None if self._tau_read is None else self._current_outputs()

@@ -22,6 +22,8 @@ Fast exchange. The libpython shims serve fmi2GetReal of current outputs and fmi2
 slave's own arrays without entering Python (:class:`FastExchange`, ``shim/fast_exchange.h``): after every call
 the slave handles, :func:`fmi_call` publishes which of them the shim may serve until the next one (the
 slave's ``_published_outputs`` hook and its mode), so the state machine and every refusal stay the slave's.
+The FMI 2.0 shim also accepts a doStep that would only advance the slave's clock (``_step_servable``: the
+controller once the step's torque was read); the slave completes it first thing in its next call.
 
 Modes (FMI 2.0 section 4.2.4, co-simulation): ``instantiated`` -> (fmi2EnterInitializationMode)
 ``initialisation`` -> (fmi2ExitInitializationMode) ``step`` -> (fmi2Terminate) ``terminated``; a failed
@@ -142,7 +144,7 @@ class FastExchange:
     CATEGORY = "flexarmFastExchange"
     MAGIC = 0x31756D6678656C66
     (_MAGIC, _SELF, _GET_READY, _SET_READY, _SET_CLEARS_GET, _GENERATION, _WATCHED_VR, _WATCHED_SET,
-     _N_VR, _HEADER) = range(10)
+     _N_VR, _STEP_READY, _TIME, _MAX_STEP, _TIME_TOLERANCE, _PENDING, _PENDING_T, _PENDING_H, _HEADER) = range(17)
 
     def __init__(self, inputs: np.ndarray, n_outputs: int, input_slots: Mapping[int, int],
                  output_slots: Mapping[int, int], inputs_change_outputs: bool, watched_vr: int | None):
@@ -156,23 +158,41 @@ class FastExchange:
                 header[base + vr] = slot
         header[[self._MAGIC, self._SELF, self._N_VR, self._SET_CLEARS_GET, self._WATCHED_VR]] = (
             self.MAGIC, header.ctypes.data, n_vr, int(inputs_change_outputs), -1 if watched_vr is None else watched_vr)
+        numbers = header.view(np.float64)
+        numbers[[self._MAX_STEP, self._TIME_TOLERANCE]] = MAX_COMMUNICATION_STEP, TIME_TOLERANCE
         self._arrays = (header, inputs, np.zeros(n_outputs))  # kept alive: the shim points into them
         self._flags = memoryview(header)  # scalar access without numpy's per-item cost
+        self._numbers = memoryview(numbers)
         self.outputs = self._arrays[2]
         self.announced = False
 
     def announcement(self) -> str:
         return " ".join(f"{a.ctypes.data:x}" for a in self._arrays)
 
-    def publish(self, outputs, inputs_settable: bool) -> None:
-        """Let the shim serve reads of ``outputs`` (None: none) and writes of inputs (``inputs_settable``)."""
+    def publish(self, outputs, inputs_settable: bool, step_from: float | None = None) -> None:
+        """Let the shim serve reads of ``outputs`` (None: none), writes of inputs (``inputs_settable``) and a doStep
+        from the time ``step_from`` (None: none; the step is then ``pending_step``)."""
         flags = self._flags
-        flags[self._GET_READY] = flags[self._SET_READY] = 0  # what a failure below leaves
+        flags[self._GET_READY] = flags[self._SET_READY] = flags[self._STEP_READY] = 0  # what a failure below leaves
         if outputs is not None:
             if outputs is not self.outputs:  # a slave may compute its outputs into the block itself
                 self.outputs[:] = outputs
             flags[self._GET_READY] = 1
         flags[self._SET_READY] = int(inputs_settable)
+        if step_from is not None:
+            self._numbers[self._TIME] = step_from
+            flags[self._STEP_READY] = 1
+
+    @property
+    def pending(self) -> bool:
+        """Whether the shim accepted a doStep that the slave has not completed yet."""
+        return bool(self._flags[self._PENDING])
+
+    def take_pending_step(self) -> tuple[float, float]:
+        """(currentCommunicationPoint, communicationStepSize) of the step the shim accepted, which is then no
+        longer pending."""
+        self._flags[self._PENDING] = 0
+        return self._numbers[self._PENDING_T], self._numbers[self._PENDING_H]
 
     @property
     def generation(self) -> int:
@@ -221,6 +241,8 @@ def fmi_call(function: str, refused=lambda self, *args: False):
         @functools.wraps(method)
         def call(self, *args):
             try:
+                if self._fx.pending:  # a doStep the shim accepted: completed before anything else
+                    self._complete_pending_step()
                 if self._mode not in allowed:
                     self.rep.error(f"{function} in {self._mode} mode is not allowed "
                                    f"(allowed in: {', '.join(m for m in MODES if m in allowed)})")
@@ -313,6 +335,11 @@ class FlexarmSlave(Fmi2Slave):
 
     def _outputs_read(self, vrs) -> None:
         """Called after Real outputs ``vrs`` were served by the slave (not by the shim)."""
+
+    def _step_servable(self) -> bool:
+        """Whether the next doStep from the FMU's time over a valid step would only advance the slave's clock, so
+        that the shim may accept it and the slave complete it at its next call (``FastExchange``)."""
+        return False
 
     @abc.abstractmethod
     def _parameters_changed(self) -> None:
@@ -416,7 +443,14 @@ class FlexarmSlave(Fmi2Slave):
         if not fx.announced:
             fx.announced = True
             self.log(fx.announcement(), Fmi2Status.ok, FastExchange.CATEGORY)
-        fx.publish(self._published_outputs() if mode in _GET else None, mode in _SET)
+        fx.publish(self._published_outputs() if mode in _GET else None, mode in _SET,
+                   self._fmu_time() if mode == STEP and self._step_servable() else None)
+
+    def _complete_pending_step(self):
+        """The doStep the shim accepted (it checked what ``do_step`` checks): what ``do_step`` does then."""
+        current_time, step_size = self._fx.take_pending_step()
+        ok = self._step(current_time, step_size)
+        self._refused_at = None if ok else current_time
 
     def pack(self, outputs) -> np.ndarray:
         """The Real output array from ``outputs`` (an ``OUTPUTS``: its fields are the table's Real output

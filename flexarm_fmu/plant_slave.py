@@ -57,6 +57,7 @@ class FlexArmPlant(glue.FlexarmSlave):
         self._plant = None
         self._t0 = float(self.build["start_time"])
         self._out = self._rest_outputs()
+        self._outputs_but_time = self._fx.outputs[:-1]  # what ArmPlant.write_outputs fills
 
     @staticmethod
     def initial_parameters(build) -> dict:
@@ -103,12 +104,11 @@ class FlexArmPlant(glue.FlexarmSlave):
         return self.pack(PlantFmuOutputs(*outputs, np.array([time])))
 
     def _plant_outputs(self) -> np.ndarray:
-        """The output array of the plant's current state (its ``output_vector`` and its time), written into the
+        """The output array of the plant's current state (``ArmPlant.write_outputs`` and its time), written into the
         fast-exchange block's outputs (served from there without a copy; reads copy them)."""
-        out = self._fx.outputs
-        out[:-1] = self._plant.output_vector
-        out[-1] = self._plant.state.time
-        return out
+        self._plant.write_outputs(self._outputs_but_time)
+        self._fx.outputs[-1] = self._plant.state.time
+        return self._fx.outputs
 
     def _build(self):
         arm = self._arm()

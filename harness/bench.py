@@ -4,8 +4,9 @@
 
 * ``fmu``: the loop through both FMUs with the project's master (``harness.closed_loop.fmu_loop``,
   Gauss-Seidel, 1 ms, the DefaultExperiment window);
-* ``physics``: what the plant FMU computes per step, without FMI: ``flexarm.plant.ArmPlant.step`` (the
-  component the plant FMU wraps: ``advance`` plus the outputs) with the torques that FMU run applied;
+* ``physics``: what the plant FMU computes per step, without FMI: ``flexarm.plant.ArmPlant.step`` and
+  ``write_outputs`` (the component the plant FMU wraps: ``advance`` plus the outputs) with the torques that FMU
+  run applied;
 * ``control``: what the controller FMU computes per step, without FMI: ``flexarm.controller.ArmController``'s
   ``output_vector`` (Eq. 8 and the references; the FMU's ``PayloadController`` calls it at the nominal payload)
   at the measured states of that run;
@@ -58,10 +59,11 @@ def _baked_in(plant_fmu, controller_fmu):
 
 def _physics(model, q0, taus) -> float:
     plant = ArmPlant(model, q0)
+    out = np.empty(4 * model.n_links + 2)
     wall = time.perf_counter()
     for tau in taus:
         plant.step(tau, STEP)
-        plant.outputs  # what the plant FMU serves after each step
+        plant.write_outputs(out)  # what the plant FMU serves after each step
     return time.perf_counter() - wall
 
 

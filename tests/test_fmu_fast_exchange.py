@@ -189,3 +189,46 @@ def test_pooled_instances_give_the_runs_of_fresh_ones(built_fmus):
                 assert np.array_equal(getattr(pooled, name), getattr(fresh[kg], name)), (kg, name)
     finally:
         pool.close()
+
+
+@pytest.mark.parametrize("kind", ["lean", pytest.param("portable", marks=PORTABLE)])
+def test_controller_steps_the_shim_accepts_are_checked_and_completed(request, kind):
+    """Once the step's torque was read, the shim accepts the controller's doStep itself and the slave completes it
+    at its next call: a step of a bad size is still refused with the slave's message naming the value, a step
+    from a time the clock has left is refused, and an FMU state taken right after an accepted step holds it (the
+    run continued from the state equals the run continued at first)."""
+    C, vr, _ = H.slave(request.getfixturevalue(FIXTURES[2, kind])["controller"]["path"], f"fx-step-{kind}")
+    H.init(C, T0)
+    q, tau = [vr[n] for n in H.Q], [vr[n] for n in H.TAU]
+    start = C.getReal(q)
+    h = 1e-3
+    for bad in (float("nan"), -h, 0.0, 11.0):
+        C.getReal(tau)
+        mark = len(H.LOG)
+        assert H.call_status(C.doStep, T0, bad)[0] == ERROR, bad
+        assert any(f"communicationStepSize = {bad!r} s" in m for _, _, _, m in H.messages(mark)), bad
+    C.getReal(tau)
+    C.doStep(T0, h)  # accepted
+    mark = len(H.LOG)
+    C.getReal(tau)
+    assert H.call_status(C.doStep, T0, h)[0] == ERROR  # the clock is at T0 + h
+    assert any("differs from the FMU's time" in m for _, _, _, m in H.messages(mark))
+    C.getReal(tau)
+    C.doStep(T0 + h, h)
+    state = C.getFMUstate()  # right after an accepted step
+    first = []
+    for k in range(2, 5):
+        C.setReal(q, [v + 0.01 * k for v in start])
+        first.append(C.getReal(tau))
+        C.doStep(T0 + k * h, h)
+    C.setFMUstate(state)
+    again = []
+    for k in range(2, 5):
+        C.setReal(q, [v + 0.01 * k for v in start])
+        again.append(C.getReal(tau))
+        C.doStep(T0 + k * h, h)
+    C.freeFMUstate(state)
+    C.terminate()
+    C.freeInstance()
+    assert again == first
+    assert len({tuple(t) for t in first}) == 3

@@ -343,3 +343,29 @@ def test_refinement_carries_over_between_calls():
     assert np.abs(carried.q - restarted.q).max() < 1e-5  # a few error_tol (1e-6) per step
     rest = advance(model, initial_state(model, Q_R), np.zeros(3), 1e-3)
     assert rest.refinement[0] == 0
+
+
+@pytest.mark.parametrize("geometry", ["linear", "quadratic"])
+def test_plant_outputs_are_the_state_and_its_tip(geometry):
+    """``ArmPlant.write_outputs`` (what the plant FMU serves, one compiled call): the joint states, the exact tip
+    of ``flexarm.model.tip_position`` to the last bit, y = q_r + Gamma q_f (Eq. 1) and the tip deflections, after
+    steps that deform the arm; a block of the wrong size or type is refused."""
+    from flexarm.model import build_model, tip_position
+    from flexarm.params import PAPER_ARM
+    from flexarm.plant import ArmPlant
+
+    model = build_model(PAPER_ARM.replace(geometry=geometry))
+    plant = ArmPlant(model, [0.3, 0.6, 0.9])
+    for _ in range(20):
+        plant.step(np.array([300.0, -150.0, 60.0]), 1e-3)
+    q, qd, n = plant.state.q, plant.state.qd, model.n_links
+    out = plant.write_outputs(np.empty(4 * n + 2))
+    assert np.array_equal(out[:2 * n], np.concatenate([q[:n], qd[:n]]))
+    assert np.array_equal(out[2 * n:2 * n + 2], tip_position(model, q))
+    assert np.allclose(out[2 * n + 2:3 * n + 2], q[:n] + model.gamma @ q[n:], rtol=0, atol=1e-15)
+    assert np.allclose(out[3 * n + 2:], model.tip_deflection_map @ q[n:], rtol=0, atol=1e-15)
+    assert np.abs(out[3 * n + 2:]).max() > 1e-6  # the torques did deform the links
+    assert np.array_equal(plant.output_vector, out)
+    for bad in (np.empty(4 * n + 1), np.empty(4 * n + 2, np.float32)):
+        with pytest.raises(ValueError, match="float64 values"):
+            plant.write_outputs(bad)

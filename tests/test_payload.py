@@ -78,6 +78,26 @@ def test_estimator_state_resumes_and_repeated_calls_agree(family):
         PayloadController(family, payload_mass=6.0)
 
 
+@pytest.mark.parametrize("estimation", [False, True])
+def test_output_vector_is_outputs_end_to_end(family, estimation):
+    """What the controller FMU serves (``output_vector``, one compiled call into its block) are the numbers of
+    ``outputs``, bit for bit, with and without the estimator; a block of the wrong size or type is refused."""
+    made = [PayloadController(family, ControllerSettings(), lead=5e-4, payload_mass=2.0, estimation=estimation)
+            for _ in range(2)]
+    ref = family.members[0]
+    out = np.empty(2 * 3 + 3)
+    for k, t in enumerate((0.5, 0.501, 0.502)):
+        q, dq = ref.q_rd[1000] + 1e-3 * k, ref.q_rd_dot[1000] + 0.5 * k
+        expected = np.concatenate(made[0].outputs(t, q, dq))
+        assert np.array_equal(made[1].output_vector(t, q, dq, out), expected), t
+    known = made[1]._known
+    for bad in (np.empty(7), np.empty(8, np.float32)):
+        with pytest.raises(ValueError, match="float64 values"):
+            known.output_vector(0.5, q, dq, bad)
+    with pytest.raises(ValueError, match="must be finite"):
+        known.output_vector(float("nan"), q, dq, np.empty(8))
+
+
 def _run(fmu_pair, plant_kg, stop_time=None, **controller):
     plant, ctrl, _ = fmu_pair
     run = fmu_loop(plant, ctrl, plant_kg, stop_time=stop_time, controller_start=controller)

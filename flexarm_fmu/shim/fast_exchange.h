@@ -20,6 +20,12 @@
  * fmi2Reset / fmi3Reset (the wrapper then makes a new slave, which publishes its own) and never used after an
  * instance turned fatal or was freed.
  *
+ * Steps (FMI 2.0 shim): a slave whose doStep only advances its clock (the controller, once the torque of the step
+ * was read) sets step_ready with its time, its largest step and its time tolerance; the shim then accepts a
+ * doStep from that time over a valid step itself (fx_step): it records the step as pending, clears step_ready
+ * and get_ready (the outputs belong to the old time), and the slave completes the step first thing in the next
+ * call it handles, exactly as it would have in the doStep. Any other doStep goes to the slave as before.
+ *
  * In a portable FMU the shim runs in the runtime server's process, away from the host's: the shims export the
  * block of an instance (FX_BLOCK_FUNCTION), the server sends what it allows with every reply and takes the
  * writes the proxy stored (server_loop.h), and the proxy serves the host's calls from that mirror
@@ -29,12 +35,14 @@
 
 #include <stdint.h>
 #include <stdlib.h>
+#include <math.h>
 #include <string.h>
 
 #define FX_CATEGORY "flexarmFastExchange"
 #define FX_MAGIC 0x31756d6678656c66LL   /* "flexfmu1", little-endian */
 enum { FX_MAGIC_FIELD, FX_SELF, FX_GET_READY, FX_SET_READY, FX_SET_CLEARS_GET, FX_GENERATION, FX_WATCHED_VR,
-       FX_WATCHED_SET, FX_N_VR, FX_HEADER };
+       FX_WATCHED_SET, FX_N_VR, FX_STEP_READY, FX_TIME, FX_MAX_STEP, FX_TIME_TOLERANCE, FX_PENDING, FX_PENDING_T,
+       FX_PENDING_H, FX_HEADER };  /* FX_TIME .. FX_TIME_TOLERANCE, FX_PENDING_T, FX_PENDING_H hold doubles */
 
 typedef struct {
     int64_t *header;
@@ -82,6 +90,25 @@ static inline int fx_set(const FastExchange *fx, const unsigned int vr[], size_t
     }
     h[FX_GENERATION] += 1;
     if (h[FX_SET_CLEARS_GET]) h[FX_GET_READY] = 0;
+    return 1;
+}
+
+static inline double fx_double(const int64_t *h, int field) { double d; memcpy(&d, h + field, sizeof d); return d; }
+static inline void fx_set_double(int64_t *h, int field, double d) { memcpy(h + field, &d, sizeof d); }
+
+/* 1 if the doStep from t over step was accepted as the slave's pending step (see "Steps" above) */
+static inline int fx_step(const FastExchange *fx, double t, double step) {
+    int64_t *h = fx->header;
+    if (!h || !h[FX_STEP_READY] || h[FX_PENDING]) return 0;
+    double time = fx_double(h, FX_TIME);
+    if (!(isfinite(t) && isfinite(step) && step > 0.0 && step <= fx_double(h, FX_MAX_STEP))) return 0;
+    double scale = fabs(time) > 1.0 ? fabs(time) : 1.0;
+    if (!(fabs(t - time) <= fx_double(h, FX_TIME_TOLERANCE) * scale)) return 0;
+    fx_set_double(h, FX_PENDING_T, t);
+    fx_set_double(h, FX_PENDING_H, step);
+    h[FX_PENDING] = 1;
+    h[FX_STEP_READY] = 0;
+    h[FX_GET_READY] = 0;
     return 1;
 }
 

@@ -25,7 +25,8 @@
  *      wrapper is loaded), a module the slave needs that the host's Python lacks (pythonfmu's fatal
  *      ImportError traceback is replaced by one line naming the module and what to install).
  *   6. serves fmi2GetReal of computed outputs and fmi2SetReal of inputs from the slave's own arrays when the
- *      slave allows it, without entering Python (fast_exchange.h): most of a co-simulation step's calls.
+ *      slave allows it, without entering Python (fast_exchange.h): most of a co-simulation step's calls; and
+ *      accepts the doStep of a slave that only advances its clock, which completes it at its next call.
  *      The block is exported (flexarmFastExchangeBlock) for the runtime server of a portable FMU.
  */
 #include "shim_python.h"
@@ -190,7 +191,8 @@ FWDA(fmi2SetString, const fmi2String)
 FWD(fmi2GetDirectionalDerivative, (fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], fmi2Real df[]), (R, u, nu, z, nz, dv, df))
 FWD(fmi2SetRealInputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], const fmi2Real v[]), (R, vr, n, o, v))
 FWD(fmi2GetRealOutputDerivatives, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer o[], fmi2Real v[]), (R, vr, n, o, v))
-FWD(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean nsp), (R, t, h, nsp))
+FWDC(fmi2DoStep, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean nsp), (R, t, h, nsp),
+     if (fx_step(&w->fx, t, h)) return fmi2OK;)  /* a step the slave completes at its next call (item 6) */
 FWD(fmi2CancelStep, (fmi2Component c), (R))
 FWDC(fmi2GetStatus, (fmi2Component c, const fmi2StatusKind k, fmi2Status *v), (R, k, v),
      if (!v) return refuse(w, "fmi2GetStatus: the value pointer is NULL");)
