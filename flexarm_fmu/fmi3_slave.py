@@ -6,7 +6,8 @@ variables in the same order (so the same value references), Float64/Int32/Boolea
 Real/Integer/Boolean/String, every array element a scalar variable as in FMI 2.0 (``q[1]``, ``q[2]``, ...),
 plus the independent variable ``time`` that FMI 3.0 requires (pythonfmu3 0.3.4 writes none), registered
 last. Log messages of the inner slave reach the host through this slave's logger; a doStep the inner slave
-refuses returns the status it logged (error), not pythonfmu3's default discard.
+refuses returns the status it logged (error), not pythonfmu3's default discard; a doStep the shim accepted
+(``glue.FastExchange``) moves this slave's clock when the inner slave completes it.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ def adapter(resources: str, config: dict) -> type:
             super().__init__(**kwargs)
             self.slave = inner_class(instance_name=kwargs["instance_name"], resources=kwargs.get("resources"))
             self.slave.log = self._log_from_slave
+            self.slave.step_completed = self._step_completed
             component = interface.COMPONENTS[self.slave.ROLE]
             self.modelName = component.model_identifier
             self.author, self.description = self.slave.author, self.slave.description
@@ -68,6 +70,9 @@ def adapter(resources: str, config: dict) -> type:
                 return
             var.start = self.slave.start_value(var.value_reference)
 
+        def _step_completed(self, current_time, step_size):  # a doStep the shim accepted
+            self.time = float(current_time) + float(step_size)
+
         def _log_from_slave(self, msg, status=Fmi3Status.ok, category=None, debug=False):
             status = Fmi3Status(int(status))
             self._worst = max(self._worst, status)
@@ -76,6 +81,7 @@ def adapter(resources: str, config: dict) -> type:
         # ------------------------------------------------------------------------ values
         def get_float64(self, vrs):
             if self.time_vr in vrs:
+                self.slave.complete_accepted_step()  # the clock of a doStep the shim accepted
                 return [self.time if vr == self.time_vr else self.slave.get_real([vr])[0] for vr in vrs]
             return self.slave.get_real(vrs)
 

@@ -22,7 +22,7 @@ Fast exchange. The libpython shims serve fmi2GetReal of current outputs and fmi2
 slave's own arrays without entering Python (:class:`FastExchange`, ``shim/fast_exchange.h``): after every call
 the slave handles, :func:`fmi_call` publishes which of them the shim may serve until the next one (the
 slave's ``_published_outputs`` hook and its mode), so the state machine and every refusal stay the slave's.
-The FMI 2.0 shim also accepts a doStep that would only advance the slave's clock (``_step_servable``: the
+The shims also accept a doStep that would only advance the slave's clock (``_step_servable``: the
 controller once the step's torque was read); the slave completes it first thing in its next call.
 
 Modes (FMI 2.0 section 4.2.4, co-simulation): ``instantiated`` -> (fmi2EnterInitializationMode)
@@ -241,8 +241,7 @@ def fmi_call(function: str, refused=lambda self, *args: False):
         @functools.wraps(method)
         def call(self, *args):
             try:
-                if self._fx.pending:  # a doStep the shim accepted: completed before anything else
-                    self._complete_pending_step()
+                self.complete_accepted_step()  # before anything else
                 if self._mode not in allowed:
                     self.rep.error(f"{function} in {self._mode} mode is not allowed "
                                    f"(allowed in: {', '.join(m for m in MODES if m in allowed)})")
@@ -446,11 +445,19 @@ class FlexarmSlave(Fmi2Slave):
         fx.publish(self._published_outputs() if mode in _GET else None, mode in _SET,
                    self._fmu_time() if mode == STEP and self._step_servable() else None)
 
-    def _complete_pending_step(self):
-        """The doStep the shim accepted (it checked what ``do_step`` checks): what ``do_step`` does then."""
+    def complete_accepted_step(self) -> None:
+        """The doStep the shim accepted, if there is one (it checked what ``do_step`` checks): what ``do_step``
+        does then. Every FMI call of the slave starts with it."""
+        if not self._fx.pending:
+            return
         current_time, step_size = self._fx.take_pending_step()
         ok = self._step(current_time, step_size)
         self._refused_at = None if ok else current_time
+        if ok:
+            self.step_completed(current_time, step_size)
+
+    def step_completed(self, current_time: float, step_size: float) -> None:
+        """Called when a doStep the shim accepted has been completed (an FMI 3.0 adapter keeps its clock by it)."""
 
     def pack(self, outputs) -> np.ndarray:
         """The Real output array from ``outputs`` (an ``OUTPUTS``: its fields are the table's Real output

@@ -13,8 +13,8 @@ stopped early, "error" = an exception or a lost worker) and ``error``. A failing
 
 ``engine="inprocess"`` runs the same case with ``flexarm.simulate.run_variant`` instead: the plant FMU's arm
 (its build.json) with the case's parameters, the controller FMU's baked trajectory and payload family,
-Gauss-Seidel. The FMUs wrap exactly those components (bit-identical loops, tests/test_fmu_loop.py); without FMI
-a case costs about half (docs/benchmarks.md). Through the FMUs each worker process keeps them loaded
+Gauss-Seidel. The FMUs wrap exactly those components (bit-identical loops, tests/test_fmu_loop.py); a case
+costs about the same either way (docs/benchmarks.md). Through the FMUs each worker process keeps them loaded
 (``harness.master.InstancePool``): a case restores their state after initialisation instead of reloading them.
 
 ``flexarm batch`` runs sweeps, ``flexarm bench batch --runs N`` runs ``batch_benchmark``.

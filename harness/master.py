@@ -13,6 +13,10 @@ Before the first step both couplings propagate the initial outputs once in Gauss
 initialization mode, so the first Jacobi step starts from consistent inputs rather than the FMUs' input
 start values. ``flexarm.loop.step_closed_loop`` is the same exchange without FMI.
 
+The steps run compiled (``harness.stepping``): the master lays each step's FMI calls out once, through the
+function pointers fmpy loaded, and runs them in chunks of ``CHUNK_STEPS`` communication points, checking the
+wall-clock limit and reporting progress between chunks.
+
 Results follow fmpy's convention: a structured array with a ``time`` column and one column per recorded
 variable named ``<component>.<variable>``, which ``fmpy.util.write_csv``/``read_csv``/``plot_result``
 accept. A failing step (discard, error, fatal) ends the run; everything recorded before it is kept and the

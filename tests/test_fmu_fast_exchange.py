@@ -232,3 +232,24 @@ def test_controller_steps_the_shim_accepts_are_checked_and_completed(request, ki
     C.freeInstance()
     assert again == first
     assert len({tuple(t) for t in first}) == 3
+
+
+@pytest.mark.parametrize("kind", ["lean", pytest.param("portable", marks=PORTABLE)])
+def test_fmi3_controller_clock_follows_the_steps_the_shim_accepts(request, kind):
+    """FMI 3.0: after a doStep the shim accepted, the independent variable ``time`` reads the new time, a step of
+    a bad size is refused with the slave's message, and a step from the old time is refused."""
+    C = _open(3, request.getfixturevalue(FIXTURES[3, kind]), "controller", f"fx-step3-{kind}")
+    C.init(T0)
+    tau, time_vr, h = [C.vr[n] for n in H.TAU], C.vr["time"], 1e-3
+    for k in range(3):
+        C.get(tau)
+        C.step(T0 + k * h, h)
+        assert C.get([time_vr]) == [T0 + (k + 1) * h]
+    C.get(tau)
+    mark = len(H.LOG)
+    assert H.call_status(C.s.doStep, T0 + 3 * h, -h)[0] == ERROR
+    assert any(f"communicationStepSize = {-h!r} s" in m for _, _, _, m in H.messages(mark))
+    C.get(tau)
+    assert H.call_status(C.s.doStep, T0, h)[0] == ERROR  # the clock is at T0 + 3 h
+    assert any("differs from the FMU's time" in m for _, _, _, m in H.messages(mark))
+    C.free()

@@ -20,7 +20,7 @@
  * fmi2Reset / fmi3Reset (the wrapper then makes a new slave, which publishes its own) and never used after an
  * instance turned fatal or was freed.
  *
- * Steps (FMI 2.0 shim): a slave whose doStep only advances its clock (the controller, once the torque of the step
+ * Steps: a slave whose doStep only advances its clock (the controller, once the torque of the step
  * was read) sets step_ready with its time, its largest step and its time tolerance; the shim then accepts a
  * doStep from that time over a valid step itself (fx_step): it records the step as pending, clears step_ready
  * and get_ready (the outputs belong to the old time), and the slave completes the step first thing in the next

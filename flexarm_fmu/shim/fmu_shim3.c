@@ -40,7 +40,8 @@
  *   7. hands fmi3EnterInitializationMode's startTime to the slave (pythonfmu3 drops it) through fmi3SetFloat64
  *      of START_TIME_VR just before, so the FMU runs from the master's start time as the FMI 2.0 one does.
  *   8. serves fmi3GetFloat64 of computed outputs and fmi3SetFloat64 of inputs from the slave's own arrays when
- *      the slave allows it, without entering Python (fast_exchange.h): most of a co-simulation step's calls.
+ *      the slave allows it, without entering Python (fast_exchange.h): most of a co-simulation step's calls;
+ *      and accepts the doStep of a slave that only advances its clock, which completes it at its next call.
  *      The block is exported (flexarmFastExchangeBlock) for the runtime server of a portable FMU.
  *   A log message without text only counts for the call's status: the slave's fmi3Error for a refusal it
  *   explained before (not passed on).
@@ -267,7 +268,8 @@ FWDC(fmi3DoStep, (fmi3Instance c, fmi3Float64 t, fmi3Float64 h, fmi3Boolean nsp,
      if (!event || !terminate || !early || !last)
          return refuse(w, "fmi3DoStep: eventHandlingNeeded, terminateSimulation, earlyReturn and lastSuccessfulTime "
                           "must not be NULL");
-     *event = fmi3False; *terminate = fmi3False; *early = fmi3False;)
+     *event = fmi3False; *terminate = fmi3False; *early = fmi3False;
+     if (fx_step(&w->fx, t, h)) { *last = t + h; return fmi3OK; })  /* completed by the slave later (item 8) */
 /* the wrapper answers these with a logged fmi3Error itself */
 FWD(fmi3GetDirectionalDerivative, (fmi3Instance c, const fmi3ValueReference u[], size_t nu, const fmi3ValueReference k[],
                                    size_t nk, const fmi3Float64 s[], size_t ns, fmi3Float64 d[], size_t nd),
