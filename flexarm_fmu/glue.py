@@ -171,7 +171,7 @@ class FastExchange:
 
     def publish(self, outputs, inputs_settable: bool, step_from: float | None = None) -> None:
         """Let the shim serve reads of ``outputs`` (None: none), writes of inputs (``inputs_settable``) and a doStep
-        from the time ``step_from`` (None: none; the step is then ``pending_step``)."""
+        from the time ``step_from`` (None: none; the slave then takes it with ``take_pending_step``)."""
         flags = self._flags
         flags[self._GET_READY] = flags[self._SET_READY] = flags[self._STEP_READY] = 0  # what a failure below leaves
         if outputs is not None:

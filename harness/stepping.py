@@ -4,7 +4,7 @@ between.
 
 ``harness.master.simulate_system`` lays the step out once as a plan of calls (``Call``) over one float64
 array of values: each read fills its stretch of it, each write first gathers its inputs from it (by
-index), each recorded column is copied from it. ``run_steps`` then runs communication points k_first ..
+index), each recorded column is copied from it. ``StepLoop.run`` then runs communication points k_first ..
 k_last in one compiled call and returns where it stopped, so the master keeps its wall-clock and progress
 checks between chunks and names a failing call by its index in the plan.
 
@@ -160,7 +160,6 @@ class StepLoop:
 
     def __init__(self, calls: list[Call], n_values: int, columns: list[int], n_steps: int, start_time: float,
                  step: float):
-        self.calls = calls
         gathers, plan = [], np.zeros((len(calls), 8), np.int64)
         for i, c in enumerate(calls):
             first = last = -1
@@ -174,9 +173,6 @@ class StepLoop:
         self.rows = np.empty((n_steps + 1, len(columns) + 1))
         self.n_steps, self.start_time, self.step = n_steps, float(start_time), float(step)
         self._scratch, self._last_time = np.zeros(3, np.uint8), np.zeros(1)
-
-    def value_address(self, offset: int) -> int:
-        return self.values.ctypes.data + 8 * offset
 
     def compile(self) -> None:
         """Compile (or load from numba's cache) the loop without running a step, so that no timed run pays it."""
