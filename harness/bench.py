@@ -17,7 +17,8 @@
 ``FlexArmLoop.fmu`` (``flexarm bench fmu``).
 
 The FMI overhead is ``fmu - physics - control``: the master's calls, pythonfmu's C++/Python crossing and
-the slaves' FMI glue. Every figure is the median over the repeats; fractions and ratios are of medians.
+the slaves' FMI glue, and what running the two components alternately costs beyond running each alone (the
+caches), which the in-process loop pays too; ``fmu - in_process`` is what the FMI layer adds to that loop. Every figure is the median over the repeats; fractions and ratios are of medians.
 
 ``portable_benchmark`` sets lean FMUs against portable ones (``flexarm build --portable``): sizes, cold and
 warm instantiation, and the loop's cost per step.
@@ -121,6 +122,7 @@ def loop_benchmark(plant_fmu: str, controller_fmu: str, repeats: int = 5, n_elem
         "fraction": {"physics": median["physics"] / median["fmu"], "control": median["control"] / median["fmu"],
                      "fmi_overhead": fmi / median["fmu"]},
         "fmu_over_in_process": median["fmu"] / median["in_process"],
+        "fmu_minus_in_process_us": (median["fmu"] - median["in_process"]) / n_steps * 1e6,
     }
 
 
@@ -158,19 +160,21 @@ def format_loop_benchmark(result: dict) -> str:
             f"{s['control']:.0f} us ({100 * f['control']:.0f} %) + FMI overhead {s['fmi_overhead']:.0f} us "
             f"({100 * f['fmi_overhead']:.0f} %)\n"
             f"  in-process loop (same plant model, no FMI): {s['in_process']:.0f} us per step, real-time factor "
-            f"{rtf['in_process']:.1f}; FMU loop / in-process = {result['fmu_over_in_process']:.2f}")
+            f"{rtf['in_process']:.1f}; FMU loop - in-process = {result['fmu_minus_in_process_us']:.0f} us, "
+            f"FMU loop / in-process = {result['fmu_over_in_process']:.2f}")
 
 
 def format_benchmark_table(results: list[dict]) -> str:
     """The table of ``fmu_benchmark_table`` (markdown)."""
     rows = [f"closed loop per step, paper scenario 13 s at h = 1 ms, Gauss-Seidel, median of {results[0]['repeats']}:",
-            "| FMUs | n_e (coordinates) | FMU loop | physics | control | FMI overhead | in-process | FMU / in-process |",
-            "|---|---|---|---|---|---|---|---|"]
+            "| FMUs | n_e (coordinates) | FMU loop | physics | control | FMI overhead | in-process | FMU - in-process "
+            "| FMU / in-process |",
+            "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         s = r["per_step_us"]
         rows.append(f"| {r['fmus']} | {r['n_elements']} ({r['plant_dof']}) | {s['fmu']:.0f} us | {s['physics']:.0f} us | "
                     f"{s['control']:.0f} us | {s['fmi_overhead']:.0f} us | {s['in_process']:.0f} us | "
-                    f"{r['fmu_over_in_process']:.2f} |")
+                    f"{r['fmu_minus_in_process_us']:.0f} us | {r['fmu_over_in_process']:.2f} |")
     return "\n".join(rows)
 
 

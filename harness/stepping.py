@@ -51,6 +51,21 @@ def _pointer(builder, value):
     return builder.inttoptr(value, _PTR)
 
 
+def _by_version(builder, fmi3, fmi3_call, fmi2_call):
+    """The status of the call ``fmi3_call()`` emits if ``fmi3`` is true at run time, else of ``fmi2_call()``'s."""
+    with builder.if_else(fmi3) as (then, otherwise):
+        with then:
+            status3 = fmi3_call()
+            block3 = builder.block
+        with otherwise:
+            status2 = fmi2_call()
+            block2 = builder.block
+    status = builder.phi(_STATUS)
+    status.add_incoming(status3, block3)
+    status.add_incoming(status2, block2)
+    return status
+
+
 @intrinsic
 def _get_or_set(typingctx, function, instance, vrs, n, values, fmi3):
     """fmi2GetReal/fmi2SetReal(instance, vrs, n, values), or with ``fmi3`` fmi3Get/SetFloat64(instance, vrs, n,
@@ -63,17 +78,9 @@ def _get_or_set(typingctx, function, instance, vrs, n, values, fmi3):
         fmi2_type = ir.FunctionType(_STATUS, [_PTR, _PTR, size, _PTR])
         fmi3_type = ir.FunctionType(_STATUS, [_PTR, _PTR, size, _PTR, size])
         arguments = [_pointer(builder, instance), _pointer(builder, vrs), n, _pointer(builder, values)]
-        with builder.if_else(fmi3) as (then, otherwise):
-            with then:
-                status3 = builder.call(builder.inttoptr(function, fmi3_type.as_pointer()), arguments + [n])
-                block3 = builder.block
-            with otherwise:
-                status2 = builder.call(builder.inttoptr(function, fmi2_type.as_pointer()), arguments)
-                block2 = builder.block
-        status = builder.phi(_STATUS)
-        status.add_incoming(status3, block3)
-        status.add_incoming(status2, block2)
-        return status
+        return _by_version(builder, fmi3,
+                           lambda: builder.call(builder.inttoptr(function, fmi3_type.as_pointer()), arguments + [n]),
+                           lambda: builder.call(builder.inttoptr(function, fmi2_type.as_pointer()), arguments))
 
     return sig, codegen
 
@@ -90,22 +97,16 @@ def _do_step(typingctx, function, instance, t, h, fmi3, flags, last_time):
         double, byte, integer = ir.DoubleType(), ir.IntType(8), ir.IntType(32)
         fmi2_type = ir.FunctionType(_STATUS, [_PTR, double, double, integer])
         fmi3_type = ir.FunctionType(_STATUS, [_PTR, double, double, byte, _PTR, _PTR, _PTR, _PTR])
-        with builder.if_else(fmi3) as (then, otherwise):
-            with then:
-                base = _pointer(builder, flags)
-                status3 = builder.call(builder.inttoptr(function, fmi3_type.as_pointer()),
-                                       [_pointer(builder, instance), t, h, ir.Constant(byte, 1), base,
-                                        builder.gep(base, [ir.Constant(integer, 1)]),
-                                        builder.gep(base, [ir.Constant(integer, 2)]), _pointer(builder, last_time)])
-                block3 = builder.block
-            with otherwise:
-                status2 = builder.call(builder.inttoptr(function, fmi2_type.as_pointer()),
-                                       [_pointer(builder, instance), t, h, ir.Constant(integer, 1)])
-                block2 = builder.block
-        status = builder.phi(_STATUS)
-        status.add_incoming(status3, block3)
-        status.add_incoming(status2, block2)
-        return status
+        def fmi3_call():
+            base = _pointer(builder, flags)
+            return builder.call(builder.inttoptr(function, fmi3_type.as_pointer()),
+                                [_pointer(builder, instance), t, h, ir.Constant(byte, 1), base,
+                                 builder.gep(base, [ir.Constant(integer, 1)]),
+                                 builder.gep(base, [ir.Constant(integer, 2)]), _pointer(builder, last_time)])
+
+        return _by_version(builder, fmi3, fmi3_call,
+                           lambda: builder.call(builder.inttoptr(function, fmi2_type.as_pointer()),
+                                                [_pointer(builder, instance), t, h, ir.Constant(integer, 1)]))
 
     return sig, codegen
 

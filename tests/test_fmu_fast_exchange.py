@@ -216,17 +216,18 @@ def test_controller_steps_the_shim_accepts_are_checked_and_completed(request, ki
     C.getReal(tau)
     C.doStep(T0 + h, h)
     state = C.getFMUstate()  # right after an accepted step
-    first = []
-    for k in range(2, 5):
-        C.setReal(q, [v + 0.01 * k for v in start])
-        first.append(C.getReal(tau))
-        C.doStep(T0 + k * h, h)
+
+    def run_on():
+        taus = []
+        for k in range(2, 5):
+            C.setReal(q, [v + 0.01 * k for v in start])
+            taus.append(C.getReal(tau))
+            C.doStep(T0 + k * h, h)
+        return taus
+
+    first = run_on()
     C.setFMUstate(state)
-    again = []
-    for k in range(2, 5):
-        C.setReal(q, [v + 0.01 * k for v in start])
-        again.append(C.getReal(tau))
-        C.doStep(T0 + k * h, h)
+    again = run_on()
     C.freeFMUstate(state)
     C.terminate()
     C.freeInstance()
