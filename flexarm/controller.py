@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .control_law import ControllerSettings, eq8_output_vector, _gain_vectors, control_terms
+from .control_law import ControllerSettings, _gain_vectors, eq8_output_vector
 from .interpolation import interpolator
 from .model import Model
 
@@ -55,21 +55,24 @@ class ArmController:
         return row[:self.model.n_links], row[-2:]
 
     def outputs(self, t: float, q, dq) -> ControllerOutputs:
-        """Eq. 8 at time t for the measured joint angles q and rates dq, and the references at t."""
-        terms = control_terms(self.model, self.reference, self.settings, t, q, dq, lead=self.lead)
-        return ControllerOutputs(terms.tau, terms.reference[:self.model.n_links], terms.reference[-2:])
+        """Eq. 8 at time t for the measured joint angles q and rates dq, and the references at t
+        (``output_vector`` split into its fields)."""
+        n = self.model.n_links
+        flat = self.output_vector(t, np.ascontiguousarray(q, float), np.ascontiguousarray(dq, float),
+                                  np.empty(2 * n + 2))
+        return ControllerOutputs(flat[:n], flat[n:2 * n], flat[2 * n:])
 
     def output_vector(self, t: float, q: np.ndarray, dq: np.ndarray, out: np.ndarray) -> np.ndarray:
         """The fields of ``outputs`` end to end (tau, q_ref, tip_ref: 2 n + 2 values) written into ``out`` and
-        returned, in one compiled call: the same numbers as ``outputs``, without its arrays. q, dq, out: float64
-        arrays (what the controller FMU serves from its input and output blocks)."""
+        returned, in one compiled call (``flexarm.control_law.control_terms``'s torque and reference). q, dq, out:
+        float64 arrays (what the controller FMU serves from its input and output blocks)."""
         n = self.model.n_links
         if not (q.shape == dq.shape == (n,) and out.shape == (2 * n + 2,)
                 and q.dtype == dq.dtype == out.dtype == np.float64):
             raise ValueError(f"q, dq must be {n} and out {2 * n + 2} float64 values, got {q.shape} {q.dtype}, "
                              f"{dq.shape} {dq.dtype} and {out.shape} {out.dtype}")
-        if not math.isfinite(t):
-            raise ValueError(f"t = {t!r} s must be finite")
+        if not (math.isfinite(t) and math.isfinite(self.lead)):
+            raise ValueError(f"t = {t!r} s and lead = {self.lead!r} s must be finite")
         eq8_output_vector(*self._trajectory_arguments, float(t), self.lead, q, dq, *self._law_arguments, out,
                           *self.model.kernel)
         return out

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import fmuhelp as H
-from flexarm.control_law import ControllerSettings
+from flexarm.control_law import ControllerSettings, control_terms
 from flexarm.inversion import solve_payload_family
 from flexarm.payload import PayloadController, PayloadFamily, interpolation_error
 from flexarm.simulate import simulate_closed_loop
@@ -91,6 +91,9 @@ def test_output_vector_is_outputs_end_to_end(family, estimation):
         expected = np.concatenate(made[0].outputs(t, q, dq))
         assert np.array_equal(made[1].output_vector(t, q, dq, out), expected), t
     known = made[1]._known
+    if not estimation:  # and they are the law's own: control_terms at the known payload's model and trajectory
+        terms = control_terms(known.model, known.reference, known.settings, t, q, dq, lead=known.lead)
+        assert np.array_equal(out[:-1], np.concatenate([terms.tau, terms.reference[:3], terms.reference[-2:]]))
     for bad in (np.empty(7), np.empty(8, np.float32)):
         with pytest.raises(ValueError, match="float64 values"):
             known.output_vector(0.5, q, dq, bad)
